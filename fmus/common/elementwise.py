@@ -1,10 +1,17 @@
-"""Elementwise primitives that take a float or a numpy array.
+"""Elementwise primitives that take a float or a numpy array, and the float form of a function.
 
-The models are written once, for floats (they ship inside the FMUs, where there may be no numpy).
+The models' equations are written once (they ship inside the FMUs, where there may be no numpy).
 The few operations that a branch would otherwise hide (sign, select, sin, floor, rounding, a branch
 taken by some elements only) go through these functions, so that the same model code also steps a
 whole batch of sweep points held in numpy arrays (``orchestrator/batch.py``).  For floats the result
 is exactly what the plain expression gives; numpy is imported only when an array comes in.
+
+``float_form(fn)`` is the FMU's fast path of such a function: the same source, compiled with the
+masks read as Python's own lazy branches (``select(c, a, b)`` as ``a if c else b``,
+``logical_and(a, b)`` as ``a and b``, ``any_(c)`` as ``c``, ``with errors_ignored():`` as its body),
+so one point pays no function call per branch and evaluates only the branch it takes.  There is no
+second copy of the equations to keep in step: the float form is made from the elementwise source
+when the module is imported, and a traceback in it points at that source's own lines.
 
 Bit-identity for arrays: +, -, *, /, sqrt, floor and comparisons are IEEE operations, the same in
 numpy and in Python.  Transcendental functions are not: numpy's own SIMD code (AVX512F/AVX512_SKX)
@@ -15,7 +22,10 @@ Python's ``math`` over the elements (exact, slower).  ``round9`` checks the rare
 """
 from __future__ import annotations
 
+import ast
+import inspect
 import math
+import textwrap
 
 _float = float
 _SCALAR = (float, int, bool)
@@ -227,3 +237,81 @@ class quiet_numpy:
         _np().seterr(**self._old)
         _quiet = self._was
         return False
+
+
+# ---------------------------------------------------------------- the float form of a function
+_LAZY_CALLS = ("select", "logical_and", "logical_or", "logical_not", "any_", "all_")
+
+
+class _Lazy(ast.NodeTransformer):
+    """Rewrites the calls of the mask primitives (the names bound to them in the function's module)
+    as Python's lazy branches, and drops ``with errors_ignored():`` (floats raise no numpy warnings)."""
+
+    def __init__(self, names):
+        self.names = names  # local name -> primitive name
+
+    def _primitive(self, node):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and not node.keywords:
+            return self.names.get(node.func.id)
+        return None
+
+    def visit_Call(self, node):
+        self.generic_visit(node)
+        kind = self._primitive(node)
+        args = node.args
+        if kind == "select" and len(args) == 3:
+            new = ast.IfExp(test=args[0], body=args[1], orelse=args[2])
+        elif kind in ("logical_and", "logical_or") and len(args) == 2:
+            new = ast.BoolOp(op=ast.And() if kind == "logical_and" else ast.Or(), values=list(args))
+        elif kind == "logical_not" and len(args) == 1:
+            new = ast.UnaryOp(op=ast.Not(), operand=args[0])
+        elif kind in ("any_", "all_") and len(args) == 1:
+            new = args[0]
+        else:
+            return node
+        return ast.copy_location(new, node)
+
+    def visit_With(self, node):
+        self.generic_visit(node)
+        if len(node.items) == 1 and self._primitive(node.items[0].context_expr) == "errors_ignored" \
+                and node.items[0].optional_vars is None:
+            return node.body
+        return node
+
+
+def float_form(fn):
+    """``fn`` (a function or method written with this module's primitives) compiled for floats: the
+    same source with the mask primitives read as lazy branches (see the module's docstring).
+
+    For float arguments it returns what ``fn`` returns, bit for bit (the same operations on the
+    branch each value takes; ``tests/test_elementwise.py``); arrays must go to ``fn`` itself.  ``fn``
+    may define nested functions but may not close over variables of an enclosing function, and may
+    not use ``super()`` without arguments."""
+    code = fn.__code__
+    if code.co_freevars:
+        raise TypeError(f"float_form: {fn.__qualname__} closes over {', '.join(code.co_freevars)}; "
+                        f"pass them as arguments")
+    globs = fn.__globals__
+    names = {}
+    for name, value in globs.items():
+        for primitive in _LAZY_CALLS + ("errors_ignored",):
+            if value is globals()[primitive]:
+                names[name] = primitive
+    try:
+        source = inspect.getsource(fn)
+    except (OSError, TypeError) as exc:  # e.g. a module shipped as .pyc only
+        raise OSError(f"float_form: no source for {fn.__qualname__} in {code.co_filename} ({exc})") from exc
+    tree = ast.parse(textwrap.dedent(source))
+    func = tree.body[0]
+    if not isinstance(func, (ast.FunctionDef, ast.AsyncFunctionDef)):
+        raise TypeError(f"float_form: {fn.__qualname__} is not a def")
+    func.decorator_list = []
+    tree = ast.fix_missing_locations(_Lazy(names).visit(tree))
+    ast.increment_lineno(tree, code.co_firstlineno - 1)
+    namespace = {}
+    exec(compile(tree, code.co_filename, "exec"), globs, namespace)
+    out = namespace[func.name]
+    out.__defaults__, out.__kwdefaults__ = fn.__defaults__, fn.__kwdefaults__
+    out.__qualname__ = fn.__qualname__ + ".float_form"
+    out.__doc__ = fn.__doc__
+    return out
