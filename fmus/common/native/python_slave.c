@@ -1197,14 +1197,19 @@ static PyObject *load_slave_class(Inst *in) {
     return cls;
 }
 
+/* forget the cached bytes of a state (Size + Serialize). GIL held. */
+static void drop_ser_cache(Inst *in) {
+    xdecref(in->ser_state);
+    xdecref(in->ser_bytes);
+    in->ser_state = in->ser_bytes = NULL;
+}
+
 static void drop_methods(Inst *in) {
     for (int i = 0; i < M_COUNT; ++i) {
         xdecref(in->m[i]);
         in->m[i] = NULL;
     }
-    xdecref(in->ser_state);
-    xdecref(in->ser_bytes);
-    in->ser_state = in->ser_bytes = NULL;
+    drop_ser_cache(in);
     xdecref(in->obj);
     in->obj = NULL;
 }
@@ -1678,31 +1683,24 @@ wsStatus ws_set_string(wsInst *in, const char *fn, const wsValueReference vr[], 
 /* Put a new state object into *FMUstate. A non-NULL *FMUstate is a previous state of ours
  * (the standard lets the host pass one back to be overwritten): release it, and the cached
  * serialisation if it belonged to it. Called with the GIL held. */
-static void store_state(Inst *in, void **FMUstate, PyObject *s) {
+/* the end of GetFMUstate and DeSerializeFMUstate: s (a new reference, NULL if the Python call
+   failed) becomes *FMUstate, replacing the state it held. GIL held. */
+static wsStatus store_state(Inst *in, const char *fn, void **FMUstate, PyObject *s) {
+    if (!s) return py_fail(in, fn);
     if (*FMUstate) {
-        if (in->ser_state == *FMUstate) {
-            xdecref(in->ser_state);
-            xdecref(in->ser_bytes);
-            in->ser_state = in->ser_bytes = NULL;
-        }
+        if (in->ser_state == *FMUstate) drop_ser_cache(in);
         py.DecRef((PyObject *)*FMUstate);
     }
     *FMUstate = s;
+    drain_log(in);
+    return wsOK;
 }
 
 wsStatus ws_get_state(wsInst *in, const char *fn, void **FMUstate) {
     if (!in || !FMUstate) return wsError;
     if (!in->m[M_GET_STATE]) return missing(in, M_GET_STATE, fn);
     PyGILState_STATE g = gil_enter();
-    wsStatus st;
-    PyObject *s = py.CallObject(in->m[M_GET_STATE], NULL);
-    if (!s) {
-        st = py_fail(in, fn);
-    } else {
-        store_state(in, FMUstate, s);
-        drain_log(in);
-        st = wsOK;
-    }
+    wsStatus st = store_state(in, fn, FMUstate, py.CallObject(in->m[M_GET_STATE], NULL));
     gil_leave(g);
     return st;
 }
@@ -1725,11 +1723,7 @@ wsStatus ws_free_state(wsInst *in, void **FMUstate) {
     if (!in) return wsError;
     if (!FMUstate || !*FMUstate) return wsOK;
     PyGILState_STATE g = gil_enter();
-    if (in->ser_state == *FMUstate) {
-        xdecref(in->ser_state);
-        xdecref(in->ser_bytes);
-        in->ser_state = in->ser_bytes = NULL;
-    }
+    if (in->ser_state == *FMUstate) drop_ser_cache(in);
     py.DecRef((PyObject *)*FMUstate);
     *FMUstate = NULL;
     gil_leave(g);
@@ -1788,10 +1782,7 @@ wsStatus ws_serialize(wsInst *in, const char *fn, void *FMUstate, char serialize
             memcpy(serializedState, py.BytesAsString(b), n);
             drain_log(in);
         }
-        /* release the cached copy */
-        xdecref(in->ser_state);
-        xdecref(in->ser_bytes);
-        in->ser_state = in->ser_bytes = NULL;
+        drop_ser_cache(in); /* release the cached copy */
     }
     gil_leave(g);
     return st;
@@ -1802,18 +1793,11 @@ wsStatus ws_deserialize(wsInst *in, const char *fn, const char serializedState[]
     if (!in || !FMUstate || (!serializedState && size)) return wsError;
     if (!in->m[M_STATE_FROM_BYTES]) return missing(in, M_STATE_FROM_BYTES, fn);
     PyGILState_STATE g = gil_enter();
-    wsStatus st;
     PyObject *s = call_n(in->m[M_STATE_FROM_BYTES], 1,
                          py.BytesFromStringAndSize(serializedState ? serializedState : "",
                                                    (Py_ssize_t)size),
                          NULL, NULL);
-    if (!s) {
-        st = py_fail(in, fn);
-    } else {
-        store_state(in, FMUstate, s);
-        drain_log(in);
-        st = wsOK;
-    }
+    wsStatus st = store_state(in, fn, FMUstate, s);
     gil_leave(g);
     return st;
 }
