@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 
-from fmus.common.elementwise import any_, choose, expm1, floor, key_of, round9, select, sin
+from fmus.common.elementwise import any_, choose, expm1, float_form, floor, key_of, round9, select, sin
 from fmus.controller.variables import ACTUATORS, TABLE
 
 FEEDFORWARD, PID_GAIT = 0, 1
@@ -67,8 +67,13 @@ class PID:
         e = r - y
         if (type(e) is float and type(self.i) is float and type(self.d) is float and type(kp) is float
                 and type(ki) is float and type(kd) is float and type(tf) is float and type(tt) is float
-                and type(lo) is float and type(hi) is float):  # one point (the FMU): plain branches
-            return self._update_one(e, y, kp, ki, kd, tf, tt, lo, hi, h)
+                and type(lo) is float and type(hi) is float):  # one point (the FMU)
+            return self._update_float(e, y, kp, ki, kd, tf, tt, lo, hi, h)
+        return self._update(e, y, kp, ki, kd, tf, tt, lo, hi, h)
+
+    def _update(self, e, y, kp, ki, kd, tf, tt, lo, hi, h):
+        """``update`` with the error ``e = r - y``, elementwise.  The FMU runs its float form,
+        ``_update_float`` (the same source with the masks read as plain branches: ``float_form``)."""
         if self.kp_prev is not None:
             changed = kp != self.kp_prev
             if any_(changed):
@@ -89,23 +94,7 @@ class PID:
         self.v, self.u = v, u
         return u
 
-    def _update_one(self, e, y, kp, ki, kd, tf, tt, lo, hi, h):
-        """``update`` for one point (the FMU), with plain branches: the same steps."""
-        if self.kp_prev is not None and kp != self.kp_prev:
-            self.i += (self.kp_prev - kp) * e  # bumpless change of kp
-        self.kp_prev = kp
-        if self.y_prev is None:
-            self.y_prev = y
-        self.d = (tf * self.d - kd * (y - self.y_prev)) / (tf + h)
-        self.y_prev = y
-        v = kp * e + self.i + self.d
-        u = lo if v < lo else (hi if v > hi else v)
-        if ki != 0.0:
-            if self._aw_key != (h, tt):
-                self._aw_key, self._aw = (h, tt), -math.expm1(-h / tt)
-            self.i += ki * h * e + self._aw * (u - v)
-        self.v, self.u = v, u
-        return u
+    _update_float = float_form(_update)
 
 
 class Controller:

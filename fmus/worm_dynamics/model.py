@@ -45,7 +45,8 @@ from __future__ import annotations
 import math
 from operator import attrgetter
 
-from fmus.common.elementwise import as_int, is_scalar, logical_and, logical_not, logical_or, select, sign, take
+from fmus.common.elementwise import (as_int, float_form, is_scalar, logical_and, logical_not, logical_or, select, sign,
+                                     take)
 from fmus.common.linalg import norm1, zoh
 from fmus.worm_dynamics.variables import link_name, table
 
@@ -282,18 +283,13 @@ class WormDynamics:
     def _slide(self, v: float, applied: float, limit: float, release: float):
         """(direction, stuck) of one mass at the start of a segment (elementwise): a moving mass keeps
         its direction, a released one takes the release direction, one at rest sticks while the
-        applied force is within the limit and else starts in the direction of the force."""
-        if type(v) is float and type(applied) is float:  # one point (the FMU): plain branches
-            if v != 0.0:
-                return _sign(v), False
-            if release:
-                return release, False
-            if abs(applied) <= limit:
-                return 0.0, True
-            return _sign(applied), False
+        applied force is within the limit and else starts in the direction of the force.  For one
+        point (the FMU) ``_slide_float``, its float form (``float_form``: the masks as plain branches)."""
         moving, released, holds = v != 0.0, release != 0.0, abs(applied) <= limit
         direction = select(moving, _sign(v), select(released, release, select(holds, 0.0, _sign(applied))))
         return direction, logical_and(logical_not(logical_or(moving, released)), holds)
+
+    _slide_float = float_form(_slide)
 
     def _step_coulomb(self, h: float) -> None:
         n = self.n
@@ -308,7 +304,7 @@ class WormDynamics:
             # a mass that stopped at once after starting to slide sits at the edge of its friction
             # cone with the applied force turning back inside: it sticks (else it would start and stop
             # again and again, a Zeno chatter; a real breakaway is still found by the stuck segment)
-            modes = [(0.0, True) if hold[i] else self._slide(x[2 * i + 1], app[i], limits[i], release[i])
+            modes = [(0.0, True) if hold[i] else self._slide_float(x[2 * i + 1], app[i], limits[i], release[i])
                      for i in range(n)]
             release = [0.0] * n
             hold = [False] * n
@@ -363,28 +359,27 @@ class WormDynamics:
         """f_i, stuck_i for state x: the holding force of a stuck mass, mu m g of a sliding one."""
         app = self._applied(x, fa)
         for i, (name_f, name_s) in enumerate(zip(self._f_names, self._stuck_names)):
-            s, st = self._slide(x[2 * i + 1], app[i], limits[i], 0.0)
+            v, a, lim = x[2 * i + 1], app[i], limits[i]
+            one = type(v) is float and type(a) is float and type(lim) is float  # one point (the FMU)
+            s, st = (self._slide_float if one else self._slide)(v, a, lim, 0.0)
             setattr(self, name_f, select(st, app[i], s * limits[i]))
             setattr(self, name_s, as_int(st))
 
     def _event_flags(self, y, fa, dirs, stuck, limits):
         """Per mass: has it an event by state y (a stuck mass breaks away, a sliding one reverses)?
-        Elementwise; also returns the applied forces at y."""
+        Elementwise; also returns the applied forces at y.  For one point ``_event_flags_float``."""
         app = self._applied(y, fa)
-        return tuple(select(stuck[i], abs(app[i]) > limits[i], dirs[i] * y[2 * i + 1] < 0.0)
-                     for i in range(self.n)), app
+        return [select(stuck[i], abs(app[i]) > limits[i], dirs[i] * y[2 * i + 1] < 0.0)
+                for i in range(self.n)], app
+
+    _event_flags_float = float_form(_event_flags)
 
     def _events(self, y, fa, dirs, stuck, limits):
-        """The events by state y, as a list (one point; ``_event_flags`` is the same test elementwise)."""
-        out = []
-        app = self._applied(y, fa)
-        for i in range(self.n):
-            if stuck[i]:
-                if abs(app[i]) > limits[i]:
-                    out.append((i, "breakaway", _sign(app[i])))
-            elif dirs[i] * y[2 * i + 1] < 0.0:
-                out.append((i, "stop", dirs[i]))
-        return out
+        """The events by state y (one point), as a list of (mass, kind, direction): the masses that
+        ``_event_flags_float`` flags."""
+        flags, app = self._event_flags_float(y, fa, dirs, stuck, limits)
+        return [(i, "breakaway", _sign(app[i])) if stuck[i] else (i, "stop", dirs[i])
+                for i, flag in enumerate(flags) if flag]
 
     def coulomb_segment(self, h: float):
         """The coulomb step as one segment in the modes at its start, elementwise (a batch of points):
