@@ -68,16 +68,15 @@ class PID:
         if (type(e) is float and type(self.i) is float and type(self.d) is float and type(kp) is float
                 and type(ki) is float and type(kd) is float and type(tf) is float and type(tt) is float
                 and type(lo) is float and type(hi) is float):  # one point (the FMU)
-            return self._update_float(e, y, kp, ki, kd, tf, tt, lo, hi, h)
-        return self._update(e, y, kp, ki, kd, tf, tt, lo, hi, h)
+            return self._update_float(e, y, kp, ki, kd, tf, tt, lo, hi, h, tt)  # a float is its own key
+        return self._update(e, y, kp, ki, kd, tf, tt, lo, hi, h, key_of(tt))
 
-    def _update(self, e, y, kp, ki, kd, tf, tt, lo, hi, h):
-        """``update`` with the error ``e = r - y``, elementwise.  The FMU runs its float form,
-        ``_update_float`` (the same source with the masks read as plain branches: ``float_form``)."""
-        if self.kp_prev is not None:
-            changed = kp != self.kp_prev
-            if any_(changed):
-                self.i = select(changed, self.i + (self.kp_prev - kp) * e, self.i)  # bumpless change of kp
+    def _update(self, e, y, kp, ki, kd, tf, tt, lo, hi, h, tt_key):
+        """``update`` with the error ``e = r - y``, elementwise (``tt_key``: ``tt`` as a cache key).  The
+        FMU runs its float form, ``_update_float`` (the same source with the masks read as plain
+        branches: ``float_form``)."""
+        if self.kp_prev is not None and any_(kp != self.kp_prev):  # bumpless change of kp (rare)
+            self.i = select(kp != self.kp_prev, self.i + (self.kp_prev - kp) * e, self.i)
         self.kp_prev = kp
         if self.y_prev is None:
             self.y_prev = y
@@ -85,12 +84,10 @@ class PID:
         self.y_prev = y
         v = kp * e + self.i + self.d
         u = select(v < lo, lo, select(v > hi, hi, v))
-        active = ki != 0.0  # no integrator (P or PD): nothing to wind up, and nothing to unwind
-        if any_(active):
-            key = (h, key_of(tt))
-            if self._aw_key != key:
-                self._aw_key, self._aw = key, -expm1(-h / tt)
-            self.i = select(active, self.i + (ki * h * e + self._aw * (u - v)), self.i)
+        if any_(ki != 0.0):  # no integrator (P or PD): nothing to wind up, and nothing to unwind
+            if self._aw_key != (h, tt_key):
+                self._aw_key, self._aw = (h, tt_key), -expm1(-h / tt)
+            self.i = select(ki != 0.0, self.i + (ki * h * e + self._aw * (u - v)), self.i)
         self.v, self.u = v, u
         return u
 

@@ -285,9 +285,10 @@ class WormDynamics:
         its direction, a released one takes the release direction, one at rest sticks while the
         applied force is within the limit and else starts in the direction of the force.  For one
         point (the FMU) ``_slide_float``, its float form (``float_form``: the masks as plain branches)."""
-        moving, released, holds = v != 0.0, release != 0.0, abs(applied) <= limit
-        direction = select(moving, _sign(v), select(released, release, select(holds, 0.0, _sign(applied))))
-        return direction, logical_and(logical_not(logical_or(moving, released)), holds)
+        moving, released = v != 0.0, release != 0.0
+        stuck = logical_and(logical_not(logical_or(moving, released)), abs(applied) <= limit)
+        direction = select(moving, _sign(v), select(released, release, select(stuck, 0.0, _sign(applied))))
+        return direction, stuck
 
     _slide_float = float_form(_slide)
 
@@ -321,15 +322,17 @@ class WormDynamics:
             else:
                 evaluate = self._solution(a, b, x, u, remaining, pattern)
                 y = evaluate(remaining)
-            events = self._events(y, fa, dirs, stuck, limits)
+            flags, app_y = self._event_flags_float(y, fa, dirs, stuck, limits)
+            events = self._events(flags, app_y, dirs, stuck) if True in flags else None
             if not events and remaining * self._omega > _DENSE:
                 # long segment: a velocity may cross zero and come back inside it; look inside,
                 # at points no further apart than omega dt = _DENSE
                 evaluate = evaluate or self._solution(a, b, x, u, remaining, pattern)
                 n_look = math.ceil(remaining * self._omega / _DENSE)
                 for j in range(1, n_look):
-                    events = self._events(evaluate(remaining * j / n_look), fa, dirs, stuck, limits)
-                    if events:
+                    flags, app_y = self._event_flags_float(evaluate(remaining * j / n_look), fa, dirs, stuck, limits)
+                    if True in flags:
+                        events = self._events(flags, app_y, dirs, stuck)
                         break
             if not events:
                 x = y
@@ -360,8 +363,10 @@ class WormDynamics:
         app = self._applied(x, fa)
         for i, (name_f, name_s) in enumerate(zip(self._f_names, self._stuck_names)):
             v, a, lim = x[2 * i + 1], app[i], limits[i]
-            one = type(v) is float and type(a) is float and type(lim) is float  # one point (the FMU)
-            s, st = (self._slide_float if one else self._slide)(v, a, lim, 0.0)
+            if type(v) is float and type(a) is float and type(lim) is float:  # one point (the FMU)
+                s, st = self._slide_float(v, a, lim, 0.0)
+            else:
+                s, st = self._slide(v, a, lim, 0.0)
             setattr(self, name_f, select(st, app[i], s * limits[i]))
             setattr(self, name_s, as_int(st))
 
@@ -369,15 +374,16 @@ class WormDynamics:
         """Per mass: has it an event by state y (a stuck mass breaks away, a sliding one reverses)?
         Elementwise; also returns the applied forces at y.  For one point ``_event_flags_float``."""
         app = self._applied(y, fa)
-        return [select(stuck[i], abs(app[i]) > limits[i], dirs[i] * y[2 * i + 1] < 0.0)
-                for i in range(self.n)], app
+        flags = []
+        for i in range(self.n):  # a loop, not a comprehension: the float form then makes no closure
+            flags.append(select(stuck[i], abs(app[i]) > limits[i], dirs[i] * y[2 * i + 1] < 0.0))
+        return flags, app
 
     _event_flags_float = float_form(_event_flags)
 
-    def _events(self, y, fa, dirs, stuck, limits):
-        """The events by state y (one point), as a list of (mass, kind, direction): the masses that
-        ``_event_flags_float`` flags."""
-        flags, app = self._event_flags_float(y, fa, dirs, stuck, limits)
+    @staticmethod
+    def _events(flags, app, dirs, stuck):
+        """The events that ``_event_flags`` found (one point), as a list of (mass, kind, direction)."""
         return [(i, "breakaway", _sign(app[i])) if stuck[i] else (i, "stop", dirs[i])
                 for i, flag in enumerate(flags) if flag]
 
