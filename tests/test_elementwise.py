@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 import traceback
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,8 @@ import pytest
 from fmus.common import elementwise as ew
 from fmus.common.elementwise import (any_, errors_ignored, float_form, logical_and, logical_not, logical_or,
                                      select, sqrt)
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _law(x, y):
@@ -120,14 +123,50 @@ def test_a_different_select_is_left_alone(tmp_path):
         sys.path.remove(str(tmp_path))
 
 
-def test_float_form_runs_without_numpy(tmp_path):
-    # inside an FMU numpy may be missing: the float forms must neither import nor need it
+# a Controller in pid_gait mode and a WormDynamics on the coulomb law, 3000 steps of 1 ms on floats,
+# with stick-slip events, saturating PIDs, one PID without integrator and a bumpless change of kp;
+# prints their final values (run with numpy blocked, and here)
+_STEP_MODELS = textwrap.dedent('''
+    from fmus.controller.model import PID_GAIT, Controller
+    from fmus.worm_dynamics.model import COULOMB, WormDynamics
+
+    c = Controller()
+    c.mode = PID_GAIT
+    c.kp_central, c.ki_central = 0.1, 0.0  # no integrator: the ki = 0 branch
+    c.initialize(0.0)
+    w = WormDynamics()
+    w.friction_model = COULOMB
+    w.initialize(0.0)
+    duties = set()
+    for i in range(3000):
+        t = i * 1e-3
+        c.p_rear_meas, c.p_central_meas, c.p_front_meas = 500.0 * (i % 40), 9000.0 + 3.0 * (i % 900), 15000.0
+        c.step(t, 1e-3)
+        duties.update((c.duty_rear, c.duty_central, c.duty_front))
+        if i == 1500:
+            c.kp_rear = 1e-3  # a bumpless change of kp
+        w.f_a = 19.0 * (1.0 + (i % 1000) / 1000.0)
+        w.mu1, w.mu2 = (1.0, 0.1) if (i // 500) % 2 else (0.1, 1.0)
+        w.step(t, 1e-3)
+    assert w.events > 10 and {0.0, 1.0} <= duties and len(duties) > 10, (w.events, sorted(duties)[:5])
+    print(repr(([c.duty_rear, c.duty_central, c.duty_front, c.gait_phase, c._pids["rear"].i, c._pids["front"].i],
+                [w.x1, w.v1, w.x2, w.v2, w.f1, w.f2, w.stuck1, w.stuck2, w.events])))
+''')
+
+
+def test_float_form_runs_without_numpy():
+    # inside an FMU numpy may be missing: the float forms must neither import nor need it; the models
+    # step on them (the PIDs' and the body's float paths are float forms) and end where they end with
+    # numpy importable
     code = textwrap.dedent('''
         import sys
         sys.modules["numpy"] = None  # import numpy now fails
         import fmus.controller.model, fmus.pneumatics.model, fmus.worm_dynamics.model  # noqa: F401
         from fmus.common.elementwise import float_form, select, errors_ignored
-        print("ok")
-    ''')
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+    ''') + _STEP_MODELS
+    runs = [subprocess.run([sys.executable, "-c", c], capture_output=True, text=True, cwd=ROOT)
+            for c in (code, _STEP_MODELS)]
+    for r in runs:
+        assert r.returncode == 0, r.stderr
+    blocked, free = (r.stdout.strip() for r in runs)
+    assert blocked == free and blocked.startswith("([")
