@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from fmus.common import elementwise as ew
-from fmus.common.elementwise import (any_, errors_ignored, float_form, logical_and, logical_not, logical_or,
-                                     select, sqrt)
+from fmus.common.elementwise import (any_, errors_ignored, exp, expm1, float_form, floor, log, logical_and,
+                                     logical_not, logical_or, power, select, sin, sqrt)
 
 
 def _law(x, y):
@@ -54,8 +54,41 @@ def test_float_form_is_lazy_where_the_elementwise_one_is_not():
 
 def test_float_form_has_no_primitive_calls_left():
     names = set(_law_float.__code__.co_names)
-    assert not names & {"select", "logical_and", "logical_or", "logical_not", "any_", "errors_ignored"}, names
-    assert "sqrt" in names  # other primitives stay calls (they have their own float paths)
+    assert not names & {"select", "logical_and", "logical_or", "logical_not", "any_", "errors_ignored", "sqrt"}, names
+    assert _law_float.__code__.co_freevars == ("_ff_math_sqrt",)  # math.sqrt itself, from a closure cell
+    assert _law_float.__closure__[0].cell_contents is math.sqrt
+
+
+def _transcendental(x, y):
+    return power(x, y) + exp(-x) + log(x) + expm1(y) + sin(x) + floor(y * 10.0)
+
+
+def test_math_primitives_become_math_calls_and_pow():
+    f = float_form(_transcendental)
+    assert not set(f.__code__.co_names) & {"power", "exp", "log", "expm1", "sin", "floor"}, f.__code__.co_names
+    rng = np.random.default_rng(5)
+    for x, y in zip(rng.uniform(0.1, 5.0, 200).tolist(), rng.uniform(-2.0, 2.0, 200).tolist()):
+        assert f(x, y).hex() == _transcendental(x, y).hex()
+
+
+@ew.dual
+def _dual_inner(x, k):
+    return select(x > 0.0, k * sqrt(x), -x)
+
+
+def _calls_dual(x):
+    return _dual_inner(x, 2.0) + 1.0
+
+
+def test_a_dual_dispatches_and_float_forms_call_its_float_form_directly():
+    assert _dual_inner(4.0, 2.0) == 4.0 and _dual_inner(-1.0, 2.0) == 1.0  # the float form: lazy sqrt
+    with ew.quiet_numpy():
+        arr = _dual_inner(np.array([4.0, -1.0]), 2.0)
+    assert arr.tolist() == [4.0, 1.0]
+    f = float_form(_calls_dual)
+    assert f.__code__.co_freevars == ("_ff_dual__dual_inner",)
+    assert f.__closure__[0].cell_contents is _dual_inner.float_form
+    assert f(4.0) == 5.0 and f(-3.0) == 4.0
 
 
 def _raises(x):
@@ -122,11 +155,24 @@ def test_a_different_select_is_left_alone(tmp_path):
 
 def test_float_form_runs_without_numpy(tmp_path):
     # inside an FMU numpy may be missing: the float forms must neither import nor need it
+    # and a Pneumatics steps on floats (averaged and resolved PWM, real coils) without it
     code = textwrap.dedent('''
         import sys
         sys.modules["numpy"] = None  # import numpy now fails
         import fmus.controller.model, fmus.pneumatics.model, fmus.worm_dynamics.model  # noqa: F401
         from fmus.common.elementwise import float_form, select, errors_ignored
+        from fmus.pneumatics.model import Pneumatics
+        for mode in (0, 1):
+            m = Pneumatics()
+            m.pwm_mode, m.valve_delay_on, m.valve_delay_off = mode, 3e-3, 2e-3
+            m.initialize(0.0)
+            for i in range(60):
+                m.duty_rear, m.duty_central, m.duty_front = (i % 7) / 6.0, 0.4, 1.0 if i < 30 else 0.0
+                m.elongation = 1e-3 * (i % 5)
+                m.step(0.01 * i, 0.01)
+            assert all(type(v) is float and abs(v) < 1e6 for v in (m.p_rear, m.p_central, m.p_front, m.f_a))
+            assert m.substeps >= 1 and 0.0 < m.duty_eff_central < 1.0
+        assert "numpy" not in sys.modules or sys.modules["numpy"] is None
         print("ok")
     ''')
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -9,7 +9,9 @@ is exactly what the plain expression gives; numpy is imported only when an array
 ``float_form(fn)`` is the FMU's fast path of such a function: the same source, compiled with the
 masks read as Python's own lazy branches (``select(c, a, b)`` as ``a if c else b``,
 ``logical_and(a, b)`` as ``a and b``, ``any_(c)`` as ``c``, ``with errors_ignored():`` as its body),
-so one point pays no function call per branch and evaluates only the branch it takes.  There is no
+``power(x, y)`` as ``x ** y``, ``sqrt``/``exp``/``log``/... as the ``math`` functions, a call of a
+``dual`` function as a call of its float form), so one point pays no function call per branch and
+evaluates only the branch it takes.  There is no
 second copy of the equations to keep in step: the float form is made from the elementwise source
 when the module is imported, and a traceback in it points at that source's own lines.
 
@@ -26,6 +28,7 @@ import ast
 import inspect
 import math
 import textwrap
+from itertools import repeat
 
 _float = float
 _SCALAR = (float, int, bool)
@@ -58,10 +61,31 @@ def _libm_ok() -> bool:
     return _exact_libm
 
 
-def _mapped(fn, x):
+def _mapped(fn, *args):
+    """``fn`` (a ``math`` function) over the elements: the C library's result, bit for bit.  An
+    element outside its domain (a masked-out lane of a select: ``log(0)``, ``exp(1000)``) gets what
+    numpy gives there (nan, inf) instead of the exception."""
     np = _np()
-    a = np.asarray(x, dtype=float)
-    return np.array([fn(v) for v in a.ravel().tolist()]).reshape(a.shape)
+    a = np.asarray(args[0], dtype=float)
+    if not all(type(v) in _SCALAR for v in args[1:]):  # e.g. power(x, y) with y an array too
+        arrays = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in args))
+        a, cols = arrays[0], [v.ravel().tolist() for v in arrays]
+    else:
+        cols = [a.ravel().tolist()] + [repeat(v) for v in args[1:]]
+    try:
+        out = list(map(fn, *cols))
+    except (ValueError, OverflowError):
+        out = [_or_nan(fn, *v) for v in zip(*cols)]
+    return np.array(out).reshape(a.shape)
+
+
+def _or_nan(fn, *args):
+    try:
+        return fn(*args)
+    except ValueError:
+        return math.nan
+    except OverflowError:
+        return math.inf
 
 
 def sign(x):
@@ -173,7 +197,7 @@ def power(x, y):
     np = _np()
     if _libm_ok():
         return np.power(x, y)
-    return _mapped(lambda v: v ** y, x)
+    return _mapped(math.pow, x, y)  # math.pow and ** both call the C library's pow for floats
 
 
 def round9(x):
@@ -241,19 +265,30 @@ class quiet_numpy:
 
 # ---------------------------------------------------------------- the float form of a function
 _LAZY_CALLS = ("select", "logical_and", "logical_or", "logical_not", "any_", "all_")
+# primitives whose float path is a ``math`` function: the float form calls that function directly
+_MATH_CALLS = {"sqrt": math.sqrt, "exp": math.exp, "log": math.log, "expm1": math.expm1, "sin": math.sin,
+               "floor": math.floor}
 
 
 class _Lazy(ast.NodeTransformer):
     """Rewrites the calls of the mask primitives (the names bound to them in the function's module)
-    as Python's lazy branches, and drops ``with errors_ignored():`` (floats raise no numpy warnings)."""
+    as Python's lazy branches, drops ``with errors_ignored():`` (floats raise no numpy warnings),
+    calls ``math`` for ``sqrt``, ``exp``, ... and ``x ** y`` for ``power(x, y)``, and calls the float
+    form of a ``dual`` function directly (``bound``: the names the float form gets these from)."""
 
-    def __init__(self, names):
+    def __init__(self, names, duals):
         self.names = names  # local name -> primitive name
+        self.duals = duals  # local name -> dual function
+        self.bound = {}     # name in the float form -> the object it is bound to
 
     def _primitive(self, node):
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and not node.keywords:
             return self.names.get(node.func.id)
         return None
+
+    def _bind(self, name, value, node):
+        self.bound[name] = value
+        return ast.copy_location(ast.Name(id=name, ctx=ast.Load()), node)
 
     def visit_Call(self, node):
         self.generic_visit(node)
@@ -267,6 +302,15 @@ class _Lazy(ast.NodeTransformer):
             new = ast.UnaryOp(op=ast.Not(), operand=args[0])
         elif kind in ("any_", "all_") and len(args) == 1:
             new = args[0]
+        elif kind == "power" and len(args) == 2:
+            new = ast.BinOp(left=args[0], op=ast.Pow(), right=args[1])
+        elif kind in _MATH_CALLS and len(args) == 1:
+            node.func = self._bind(f"_ff_math_{kind}", _MATH_CALLS[kind], node.func)
+            return node
+        elif isinstance(node.func, ast.Name) and node.func.id in self.duals and not node.keywords:
+            dual_fn = self.duals[node.func.id]
+            node.func = self._bind(f"_ff_dual_{node.func.id}", dual_fn.float_form, node.func)
+            return node
         else:
             return node
         return ast.copy_location(new, node)
@@ -281,7 +325,10 @@ class _Lazy(ast.NodeTransformer):
 
 def float_form(fn):
     """``fn`` (a function or method written with this module's primitives) compiled for floats: the
-    same source with the mask primitives read as lazy branches (see the module's docstring).
+    same source with the mask primitives read as lazy branches (see the module's docstring), the
+    ``math`` functions called directly for ``sqrt``, ``exp``, ``log``, ``expm1``, ``sin``, ``floor``,
+    ``x ** y`` for ``power(x, y)``, and for a call of a ``dual`` function (by its global name) that
+    function's float form.
 
     For float arguments it returns what ``fn`` returns, bit for bit (the same operations on the
     branch each value takes; ``tests/test_elementwise.py``); arrays must go to ``fn`` itself.  ``fn``
@@ -292,10 +339,14 @@ def float_form(fn):
         raise TypeError(f"float_form: {fn.__qualname__} closes over {', '.join(code.co_freevars)}; "
                         f"pass them as arguments")
     globs = fn.__globals__
-    names = {}
+    names, duals = {}, {}
+    mine = globals()
     for name, value in globs.items():
-        for primitive in _LAZY_CALLS + ("errors_ignored",):
-            if value is globals()[primitive]:
+        if isinstance(value, _Dual):
+            duals[name] = value
+            continue
+        for primitive in _LAZY_CALLS + ("errors_ignored", "power") + tuple(_MATH_CALLS):
+            if value is mine[primitive]:
                 names[name] = primitive
     try:
         source = inspect.getsource(fn)
@@ -306,12 +357,48 @@ def float_form(fn):
     if not isinstance(func, (ast.FunctionDef, ast.AsyncFunctionDef)):
         raise TypeError(f"float_form: {fn.__qualname__} is not a def")
     func.decorator_list = []
-    tree = ast.fix_missing_locations(_Lazy(names).visit(tree))
+    lazy = _Lazy(names, duals)
+    func = lazy.visit(func)
+    # the names bound by the rewrite reach the function as closure cells of a factory around it
+    bound = sorted(lazy.bound)
+    factory = ast.FunctionDef(
+        name="_float_form_factory",
+        args=ast.arguments(posonlyargs=[], args=[ast.arg(arg=n) for n in bound], vararg=None, kwonlyargs=[],
+                           kw_defaults=[], kwarg=None, defaults=[]),
+        body=[func, ast.Return(value=ast.Name(id=func.name, ctx=ast.Load()))], decorator_list=[], returns=None)
+    if "type_params" in ast.FunctionDef._fields:  # Python >= 3.12
+        factory.type_params = []
+    ast.copy_location(factory, func)
+    tree = ast.Module(body=[factory], type_ignores=[])
+    tree = ast.fix_missing_locations(tree)
     ast.increment_lineno(tree, code.co_firstlineno - 1)
     namespace = {}
     exec(compile(tree, code.co_filename, "exec"), globs, namespace)
-    out = namespace[func.name]
+    out = namespace["_float_form_factory"](*(lazy.bound[n] for n in bound))
     out.__defaults__, out.__kwdefaults__ = fn.__defaults__, fn.__kwdefaults__
     out.__qualname__ = fn.__qualname__ + ".float_form"
     out.__doc__ = fn.__doc__
     return out
+
+
+class _Dual:
+    """A function written once with the primitives, callable with floats (its float form) or arrays
+    (itself); see ``dual``."""
+
+    def __init__(self, fn):
+        self.elementwise = fn
+        self.float_form = float_form(fn)
+        self.__name__, self.__qualname__, self.__doc__ = fn.__name__, fn.__qualname__, fn.__doc__
+        self.__module__, self.__wrapped__ = fn.__module__, fn
+
+    def __call__(self, *args):
+        for a in args:
+            if type(a) not in _SCALAR:
+                return self.elementwise(*args)
+        return self.float_form(*args)
+
+
+def dual(fn):
+    """Decorator: ``fn`` for arrays, its ``float_form`` when every argument is a float.  The float form
+    of another function calls a dual's float form directly (no dispatch on the FMU's float path)."""
+    return _Dual(fn)

@@ -62,7 +62,8 @@ from __future__ import annotations
 import math
 import random
 
-from fmus.common.elementwise import any_, errors_ignored, exp, floor, is_scalar, log, power, select, sqrt
+from fmus.common.elementwise import (any_, dual, errors_ignored, exp, float_form, floor, is_scalar, log, logical_and,
+                                     logical_not, power, select, sqrt)
 from fmus.pneumatics.variables import ACTUATORS, TABLE
 
 AVERAGED, RESOLVED = 0, 1
@@ -89,27 +90,13 @@ def laminar_coefficients(b: float, r_lam: float):
     return phi_l / x_l, 0.0
 
 
-def flow_function(r: float, b: float, r_lam: float, a: float, c: float) -> float:
-    """ISO 6358 flow ratio phi(r) in [0, 1] for 0 <= r <= 1 (choked, subsonic, laminar).
-
-    r may be an array (a batch of points): the branch is then chosen per element."""
-    if type(r) is not float:
-        return select(r <= b, 1.0, select(r <= r_lam, _subsonic(r, b, sqrt), _laminar(r, a, c)))
-    if r <= b:
-        return 1.0
-    if r <= r_lam:
-        return _subsonic(r, b, math.sqrt)
-    return _laminar(r, a, c)
-
-
-def _subsonic(r, b, root):
-    z = (r - b) / (1.0 - b)
-    return root(1.0 - z * z)
-
-
-def _laminar(r, a, c):
-    x = 1.0 - r
-    return x * (a + c * x)
+@dual
+def flow_function(r, b, r_lam, a, c):
+    """ISO 6358 flow ratio phi(r) in [0, 1] for 0 <= r <= 1 (choked, subsonic, laminar); floats or
+    arrays (the branch chosen per element).  Subsonic: z = (r - b)/(1 - b), sqrt(1 - z^2); laminar:
+    x = 1 - r, x (a + c x)."""
+    return select(r <= b, 1.0, select(r <= r_lam, sqrt(1.0 - (z := (r - b) / (1.0 - b)) * z),
+                                      (x := 1.0 - r) * (a + c * x)))
 
 
 def flow_coefficient(C: float, T_upstream: float) -> float:
@@ -128,17 +115,15 @@ def valve_flow(p1: float, p2: float, k: float, b: float, r_lam: float, a: float,
     return valve_flow_2(p1, p2, k, k, b, r_lam, a, c)
 
 
+@dual
 def valve_flow_2(p1, p2, k1, k2, b, r_lam, a, c):
     """``valve_flow`` with k1 for flow out of node 1 and k2 for flow out of node 2 (each its
-    upstream air's temperature); floats or arrays (elementwise)."""
-    if not is_scalar(p1) or not is_scalar(p2):
-        with errors_ignored():
-            fwd = p1 >= p2
-            q = flow_function(select(fwd, p2 / p1, p1 / p2), b, r_lam, a, c)
-            return select(fwd, select(p1 > 0.0, k1 * p1 * q, 0.0), -k2 * p2 * q)
-    if p1 >= p2:
-        return k1 * p1 * flow_function(p2 / p1, b, r_lam, a, c) if p1 > 0.0 else 0.0
-    return -k2 * p2 * flow_function(p1 / p2, b, r_lam, a, c)
+    upstream air's temperature); floats or arrays (elementwise).  No flow out of an empty node."""
+    with errors_ignored():
+        fwd = p1 >= p2
+        up = p1 > 0.0
+        q = flow_function(select(fwd, select(up, p2 / p1, 1.0), p1 / p2), b, r_lam, a, c)
+        return select(fwd, select(up, k1 * p1 * q, 0.0), -k2 * p2 * q)
 
 
 def chamber_volume(p, vb, c, pa, phi, pc):
@@ -155,89 +140,84 @@ def chamber_volume(p, vb, c, pa, phi, pc):
     return vb * phi if dv >= pc else vb * (1.0 - (1.0 - phi) * dv / pc)
 
 
-def _dp_collapse(m, p, rho, vb, beta, pa, inv_n):
-    """Newton step on the collapsing wall, V = vb (1 - beta (pa - p)), at density rho(p) (arrays; the
-    float loop of ``_pressure_of_mass`` has it inline: a call per iteration costs the FMU ~1 %)."""
-    w = 1.0 - beta * (pa - p)
-    return (m - rho * vb * w) / (rho * vb * (w * inv_n / p + beta))
+# The chamber's pressure from its mass.  Each Newton loop is written once, masked: on arrays every
+# element iterates until its own step is below 1e-11 p and then keeps its value, which is where the
+# scalar loop (the float form: ``active`` a bool, ``if not active: break``) stops.
+@dual
+def _pressure_above(m, vb, c, pa, rho_a, n, inv_n, guess, m_a):
+    """p >= pa of the stretching wall, V = vb + c (p - pa), for m > m_a = rho_a vb."""
+    if c <= 0.0:
+        return pa * power(m / m_a, n)
+    if n == 1.0:  # isothermal: c p^2 + (vb - c pa) p - m pa / rho_a = 0
+        bq = vb - c * pa
+        return (-bq + sqrt(bq * bq + 4.0 * c * m * pa / rho_a)) / (2.0 * c)
+    p = select(guess > pa, guess, pa * power(m / m_a, n))
+    active = p == p
+    for _ in range(50):
+        rho = rho_a * power(p / pa, inv_n)
+        v = vb + c * (p - pa)
+        dp = (m - rho * v) / (rho * (v * inv_n / p + c))
+        q = p + dp
+        q = select(q < pa, pa, q)
+        p = select(active, q, p)
+        active = logical_and(active, logical_not(logical_and(-1e-11 * q < dp, dp < 1e-11 * q)))
+        if not any_(active):
+            break
+    return p
 
 
-def _dp_stretch(m, p, rho, vb, c, pa, inv_n):
-    """Newton step on the stretching wall, V = vb + c (p - pa), at density rho(p) (arrays; inline in
-    the float loop of ``_pressure_of_mass``)."""
-    v = vb + c * (p - pa)
-    return (m - rho * v) / (rho * (v * inv_n / p + c))
+@dual
+def _pressure_below(m, vb, pa, rho_a, n, inv_n, guess, phi, pc, m_a):
+    """p <= pa, for 0 < m <= m_a = rho_a vb: rigid (pc <= 0 or phi >= 1), fully collapsed to phi vb,
+    or on the collapsing wall V = vb (1 - beta (pa - p)) between p_c = pa - pc and pa (Newton there:
+    the mass is increasing in p)."""
+    if pc <= 0.0 or phi >= 1.0:
+        return pa * power(m / m_a, n)
+    p_c = pa - pc
+    if p_c <= 0.0:
+        return pa * power(m / (m_a * phi), n)
+    m_col = rho_a * (p_c / pa) ** inv_n * vb * phi  # the mass where the wall is fully collapsed
+    wall = logical_not(m <= m_col)
+    if not any_(wall):
+        return pa * power(m / (m_a * phi), n)
+    beta = (1.0 - phi) / pc
+    with errors_ignored():
+        p = select(logical_and(p_c < guess, guess < pa), guess, pa - pc * (m_a - m) / (m_a - m_col))
+        active = wall
+        for _ in range(60):
+            rho = rho_a * power(p / pa, inv_n)
+            w = 1.0 - beta * (pa - p)
+            dp = (m - rho * vb * w) / (rho * vb * (w * inv_n / p + beta))
+            q = p + dp
+            q = select(q < p_c, p_c, select(q > pa, pa, q))
+            p = select(active, q, p)
+            active = logical_and(active, logical_not(logical_and(-1e-11 * q < dp, dp < 1e-11 * q)))
+            if not any_(active):
+                break
+        return select(wall, p, pa * power(m / (m_a * phi), n))
+
+
+_above_float, _below_float = _pressure_above.float_form, _pressure_below.float_form
 
 
 def _pressure_of_mass(m, vb, c, pa, rho_a, n, inv_n, guess, phi=1.0, pc=0.0):
     """p with rho_a (p/pa)^(1/n) V(p) = m, V of ``chamber_volume`` (polytropic chamber).
 
-    m (and vb, guess) may be arrays: ``_pressure_of_mass_batch``, the same solves per element."""
+    The branch of m: ``_pressure_above`` / ``_pressure_below`` (their float forms for a float m; for
+    arrays ``_pressure_of_mass_batch`` gives each branch its elements)."""
     if type(m) is not float and type(m) is not int:
         return _pressure_of_mass_batch(m, vb, c, pa, rho_a, n, inv_n, guess, phi, pc)
     if m <= 0.0:
         return 0.0
     m_a = rho_a * vb  # mass at p = pa
     if m <= m_a:
-        if pc <= 0.0 or phi >= 1.0:
-            return pa * (m / m_a) ** n
-        p_c = pa - pc
-        if p_c <= 0.0 or m <= rho_a * (p_c / pa) ** inv_n * vb * phi:  # fully collapsed
-            return pa * (m / (m_a * phi)) ** n
-        # collapsing wall: Newton on [p_c, pa] (the mass is increasing in p there)
-        beta = (1.0 - phi) / pc
-        p = guess if p_c < guess < pa else pa - pc * (m_a - m) / (m_a - rho_a * (p_c / pa) ** inv_n * vb * phi)
-        for _ in range(60):
-            rho = rho_a * (p / pa) ** inv_n
-            w = 1.0 - beta * (pa - p)  # _dp_collapse, inline on the FMU's float path
-            dp = (m - rho * vb * w) / (rho * vb * (w * inv_n / p + beta))
-            p += dp
-            if p < p_c:
-                p = p_c
-            elif p > pa:
-                p = pa
-            if -1e-11 * p < dp < 1e-11 * p:
-                break
-        return p
-    if c <= 0.0:
-        return pa * (m / m_a) ** n
-    if n == 1.0:  # isothermal: c p^2 + (vb - c pa) p - m pa / rho_a = 0
-        bq = vb - c * pa
-        return (-bq + math.sqrt(bq * bq + 4.0 * c * m * pa / rho_a)) / (2.0 * c)
-    p = guess if guess > pa else pa * (m / m_a) ** n
-    for _ in range(50):
-        rho = rho_a * (p / pa) ** inv_n
-        v = vb + c * (p - pa)  # _dp_stretch, inline on the FMU's float path
-        dp = (m - rho * v) / (rho * (v * inv_n / p + c))
-        p += dp
-        if p < pa:
-            p = pa
-        if -1e-11 * p < dp < 1e-11 * p:
-            break
-    return p
-
-
-def _newton_masked(p, lo, hi, n_iter, step):
-    """Newton iterations on arrays, each element stopping where the scalar loop breaks (its value is
-    then kept as it is): ``p += dp``, clamped to [lo, hi] (None: no bound), until |dp| < 1e-11 p."""
-    active = p == p
-    for _ in range(n_iter):
-        dp = step(p)
-        q = p + dp
-        if lo is not None:
-            q = select(q < lo, lo, q)
-        if hi is not None:
-            q = select(q > hi, hi, q)
-        p = select(active, q, p)
-        active = active & ~((-1e-11 * q < dp) & (dp < 1e-11 * q))
-        if not any_(active):
-            break
-    return p
+        return _below_float(m, vb, pa, rho_a, n, inv_n, guess, phi, pc, m_a)
+    return _above_float(m, vb, c, pa, rho_a, n, inv_n, guess, m_a)
 
 
 def _pressure_of_mass_batch(m, vb, c, pa, rho_a, n, inv_n, guess, phi, pc):
-    """``_pressure_of_mass`` for arrays: every element takes its own branch and its own number of
-    Newton iterations, and ends at the value the scalar solve gives."""
+    """``_pressure_of_mass`` for arrays: the elements of each branch gathered (the whole array when
+    they all take it) and solved by the same elementwise function."""
     import numpy as np
 
     m = np.asarray(m, dtype=float)
@@ -246,52 +226,22 @@ def _pressure_of_mass_batch(m, vb, c, pa, rho_a, n, inv_n, guess, phi, pc):
     if np.shape(guess) != m.shape:
         guess = np.broadcast_to(np.asarray(guess, dtype=float), m.shape)
     m_a = rho_a * vb
+    above, below = _pressure_above.elementwise, _pressure_below.elementwise
     with errors_ignored():
         high = m > m_a
         if high.all():  # the common case: the whole batch on one branch, no indexing
-            return _pressure_above(m, vb, c, pa, rho_a, n, inv_n, guess, m_a)
+            return above(m, vb, c, pa, rho_a, n, inv_n, guess, m_a)
         low = (m > 0.0) & ~high
         if low.all():
-            return _pressure_below(m, vb, pa, rho_a, n, inv_n, guess, phi, pc, m_a)
+            return below(m, vb, pa, rho_a, n, inv_n, guess, phi, pc, m_a)
         out = np.zeros(m.shape)
         if high.any():
             i = np.flatnonzero(high)
-            out[i] = _pressure_above(m[i], vb[i], c, pa, rho_a, n, inv_n, guess[i], m_a[i])
+            out[i] = above(m[i], vb[i], c, pa, rho_a, n, inv_n, guess[i], m_a[i])
         if low.any():
             i = np.flatnonzero(low)
-            out[i] = _pressure_below(m[i], vb[i], pa, rho_a, n, inv_n, guess[i], phi, pc, m_a[i])
+            out[i] = below(m[i], vb[i], pa, rho_a, n, inv_n, guess[i], phi, pc, m_a[i])
     return out
-
-
-def _pressure_above(m, vb, c, pa, rho_a, n, inv_n, guess, m_a):
-    if c <= 0.0:
-        return pa * power(m / m_a, n)
-    if n == 1.0:
-        bq = vb - c * pa
-        return (-bq + sqrt(bq * bq + 4.0 * c * m * pa / rho_a)) / (2.0 * c)
-    p0 = select(guess > pa, guess, pa * power(m / m_a, n))
-    return _newton_masked(p0, pa, None, 50, lambda p: _dp_stretch(m, p, rho_a * power(p / pa, inv_n), vb, c, pa, inv_n))
-
-
-def _pressure_below(m, vb, pa, rho_a, n, inv_n, guess, phi, pc, m_a):
-    import numpy as np
-
-    if pc <= 0.0 or phi >= 1.0:
-        return pa * power(m / m_a, n)
-    p_c = pa - pc
-    res = pa * power(m / (m_a * phi), n)  # fully collapsed
-    if p_c <= 0.0:
-        return res
-    m_col = rho_a * (p_c / pa) ** inv_n * vb * phi
-    wall = ~(m <= m_col)
-    if wall.any():
-        beta = (1.0 - phi) / pc
-        w = slice(None) if wall.all() else np.flatnonzero(wall)  # every point on the wall: no gather
-        mw, vw, gw = m[w], vb[w], guess[w]
-        p0 = select((p_c < gw) & (gw < pa), gw, pa - pc * (m_a[w] - mw) / (m_a[w] - m_col[w]))
-        res[w] = _newton_masked(p0, p_c, pa, 60, lambda p: _dp_collapse(
-            mw, p, rho_a * power(p / pa, inv_n), vw, beta, pa, inv_n))
-    return res
 
 
 def coil_threshold(delay_on: float, delay_off: float):
@@ -523,49 +473,33 @@ class Pneumatics:
         """Air mass (kg) in chamber j at absolute pressure p, with the current volume."""
         return self._rho_a * (p / self._pa) ** self._inv_n * self.chamber_volume(j, p)
 
-    def effective_duty(self, d: float) -> float:
-        """Mean valve-open fraction for a constant duty d: the coil's periodic steady state.
+    def effective_duty(self, d):
+        """Mean valve-open fraction for a constant duty d (a float or an array): the coil's periodic
+        steady state.
 
         Over one period T the coil current rises as ``1 - (1 - i0) e^(-t/tau)`` for ``d T`` and decays
         as ``i1 e^(-t/tau)`` for ``(1 - d) T``; periodic: ``i1 = (1 - a) / (1 - a b)``, ``i0 = b i1``
-        with ``a = e^(-d T/tau)``, ``b = e^(-(1-d) T/tau)``.  The valve is open while ``i > i_th``.
+        with ``a = e^(-d T/tau)``, ``b = e^(-(1-d) T/tau)``.  The valve is open while ``i > i_th``,
+        from ``t_open = tau ln((1 - i0)/(1 - i_th))`` to ``t_close = d T + tau ln(i1/i_th)``.
         """
-        if not is_scalar(d):
-            return self._effective_duty_batch(d)
-        if d <= 0.0:
-            return 0.0
-        if d >= 1.0:
-            return 1.0
-        tau, ith, period = self._tau, self._ith, self._period
-        if tau <= 0.0:
-            return d
-        a = math.exp(-d * period / tau)
-        b = math.exp(-(1.0 - d) * period / tau)
-        i1 = (1.0 - a) / (1.0 - a * b)
-        i0 = b * i1
-        if i1 <= ith:
-            return 0.0
-        if i0 >= ith:
-            return 1.0
-        t_open = tau * math.log((1.0 - i0) / (1.0 - ith))
-        t_close = d * period + tau * math.log(i1 / ith)
-        return (t_close - t_open) / period
+        if is_scalar(d):
+            return self._effective_duty_float(d)
+        return self._effective_duty(d)
 
-    def _effective_duty_batch(self, d):
-        """``effective_duty`` elementwise (an array of duties)."""
+    def _effective_duty(self, d):
         tau, ith, period = self._tau, self._ith, self._period
-        if tau <= 0.0:
-            inner = d
-        else:
+        inner = d  # an ideal valve (tau = 0) follows the duty
+        if tau > 0.0 and any_(logical_and(d > 0.0, d < 1.0)):
             with errors_ignored():
                 a = exp(-d * period / tau)
                 b = exp(-(1.0 - d) * period / tau)
                 i1 = (1.0 - a) / (1.0 - a * b)
                 i0 = b * i1
-                t_open = tau * log((1.0 - i0) / (1.0 - ith))
-                t_close = d * period + tau * log(i1 / ith)
-                inner = select(i1 <= ith, 0.0, select(i0 >= ith, 1.0, (t_close - t_open) / period))
+                inner = select(i1 <= ith, 0.0, select(
+                    i0 >= ith, 1.0, (d * period + tau * log(i1 / ith) - tau * log((1.0 - i0) / (1.0 - ith))) / period))
         return select(d <= 0.0, 0.0, select(d >= 1.0, 1.0, inner))
+
+    _effective_duty_float = float_form(_effective_duty)
 
     def chamber_pressure(self, j: int, m: float, guess: float = 0.0) -> float:
         """Absolute pressure of chamber j holding air mass m (inverse of ``chamber_mass``)."""
@@ -631,6 +565,16 @@ class Pneumatics:
         return self._n_for(h, lam_static)
 
     def step(self, t: float, h: float):
+        """One macro step; the float form of ``_step`` for one point (the FMU), ``_step`` itself for a
+        batch of points held in arrays (``orchestrator/batch.py``; returns False where the points
+        need different substep counts)."""
+        if is_scalar(self._y[0]):
+            return self._step_float(t, h)
+        return self._step(t, h)
+
+    def _step(self, t: float, h: float):
+        """The plant's equations, written once: elementwise, so that the same code steps floats (as its
+        float form, ``_step_float``) and arrays over a batch of points."""
         batch = not is_scalar(self._y[0])
         if batch:
             n = self._batch_preamble(h)
@@ -657,60 +601,32 @@ class Pneumatics:
         rt_s, rt_v = 1.0 / self._cap_s, 1.0 / self._cap_v
         vb0, vb1, vb2 = self._vbase
         c0, c1, c2 = self._compl
-        ff = flow_function
         pm = _pressure_of_mass
         pg = self._p  # pressure guesses for the Newton solves (updated in place)
-
-        def vflow(p1, p2, k1, k2, b, rl, a, c):
-            # ISO 6358 mass flow node 1 -> node 2, k of the upstream node (its temperature)
-            if p1 >= p2:
-                return k1 * p1 * ff(p2 / p1, b, rl, a, c) if p1 > 0.0 else 0.0
-            return -k2 * p2 * ff(p1 / p2, b, rl, a, c)
 
         def deriv(y, f0, f1, f2):
             ps, pv, m0, m1, m2 = y
             p0 = pg[0] = pm(m0, vb0, c0, pa, rho_a, n_poly, inv_n, pg[0], phi, pcol)
             p1 = pg[1] = pm(m1, vb1, c1, pa, rho_a, n_poly, inv_n, pg[1], phi, pcol)
             p2 = pg[2] = pm(m2, vb2, c2, pa, rho_a, n_poly, inv_n, pg[2], phi, pcol)
-            # upstream temperature: polytropic chambers T = T_a (p/p_atm)^(1 - 1/n), k ~ sqrt(T0/T)
-            t0_ = (pa / p0) ** texp if p0 > 0.0 else 1.0
-            t1_ = (pa / p1) ** texp if p1 > 0.0 else 1.0
-            t2_ = (pa / p2) ** texp if p2 > 0.0 else 1.0
-            # pumps: the air pump draws from the atmosphere; the vacuum pump moves inlet volume (p_V)
-            x = 1.0 - (ps - pa) / ps_stall
-            qs = qfs * x if x > 0.0 else 0.0
-            x = 1.0 - (pa - pv) / pv_stall
-            qv = qfv * pv * x if x > 0.0 else 0.0
-            # valves: supply path (ON) and exhaust path (OFF)
-            s0 = f0 * vflow(ps, p0, ks, ks * t0_, bs, rls, as_, cs) if f0 > 0.0 else 0.0
-            s1 = f1 * vflow(ps, p1, ks, ks * t1_, bs, rls, as_, cs) if f1 > 0.0 else 0.0
-            s2 = f2 * vflow(ps, p2, ks, ks * t2_, bs, rls, as_, cs) if f2 > 0.0 else 0.0
-            e0 = (1.0 - f0) * vflow(p0, pv, ke * t0_, ke, be, rle, ae, ce) if f0 < 1.0 else 0.0
-            e1 = (1.0 - f1) * vflow(p1, pv, ke * t1_, ke, be, rle, ae, ce) if f1 < 1.0 else 0.0
-            e2 = (1.0 - f2) * vflow(p2, pv, ke * t2_, ke, be, rle, ae, ce) if f2 < 1.0 else 0.0
-            return ((qs - s0 - s1 - s2) * rt_s, (e0 + e1 + e2 - qv) * rt_v, s0 - e0, s1 - e1, s2 - e2, qs, qv)
-
-        if batch:
-            # the same network on arrays over the points: the conditional expressions of ``deriv`` as
-            # masks (kept apart so that the FMU's float path pays nothing for them; the bit-identity
-            # tests of tests/test_batch_closed_loop.py hold the two to the same results)
-            def deriv(y, f0, f1, f2):  # noqa: F811
-                ps, pv, m0, m1, m2 = y
-                p0 = pg[0] = pm(m0, vb0, c0, pa, rho_a, n_poly, inv_n, pg[0], phi, pcol)
-                p1 = pg[1] = pm(m1, vb1, c1, pa, rho_a, n_poly, inv_n, pg[1], phi, pcol)
-                p2 = pg[2] = pm(m2, vb2, c2, pa, rho_a, n_poly, inv_n, pg[2], phi, pcol)
-                with errors_ignored():
-                    t0_, t1_, t2_ = (select(p > 0.0, power(pa / p, texp), 1.0) for p in (p0, p1, p2))
+            with errors_ignored():
+                # upstream temperature: polytropic chambers T = T_a (p/p_atm)^(1 - 1/n), k ~ sqrt(T0/T)
+                t0_ = select(p0 > 0.0, power(pa / p0, texp), 1.0)
+                t1_ = select(p1 > 0.0, power(pa / p1, texp), 1.0)
+                t2_ = select(p2 > 0.0, power(pa / p2, texp), 1.0)
+                # pumps: the air pump draws from the atmosphere; the vacuum pump moves inlet volume (p_V)
                 x = 1.0 - (ps - pa) / ps_stall
                 qs = select(x > 0.0, qfs * x, 0.0)
                 x = 1.0 - (pa - pv) / pv_stall
                 qv = select(x > 0.0, qfv * pv * x, 0.0)
-                vf = valve_flow_2
-                s0, s1, s2 = (select(f > 0.0, f * vf(ps, p, ks, ks * t_, bs, rls, as_, cs), 0.0)
-                              for f, p, t_ in ((f0, p0, t0_), (f1, p1, t1_), (f2, p2, t2_)))
-                e0, e1, e2 = (select(f < 1.0, (1.0 - f) * vf(p, pv, ke * t_, ke, be, rle, ae, ce), 0.0)
-                              for f, p, t_ in ((f0, p0, t0_), (f1, p1, t1_), (f2, p2, t2_)))
-                return ((qs - s0 - s1 - s2) * rt_s, (e0 + e1 + e2 - qv) * rt_v, s0 - e0, s1 - e1, s2 - e2, qs, qv)
+                # valves: supply path (ON) and exhaust path (OFF), ISO 6358 with k of the upstream node
+                s0 = select(f0 > 0.0, f0 * valve_flow_2(ps, p0, ks, ks * t0_, bs, rls, as_, cs), 0.0)
+                s1 = select(f1 > 0.0, f1 * valve_flow_2(ps, p1, ks, ks * t1_, bs, rls, as_, cs), 0.0)
+                s2 = select(f2 > 0.0, f2 * valve_flow_2(ps, p2, ks, ks * t2_, bs, rls, as_, cs), 0.0)
+                e0 = select(f0 < 1.0, (1.0 - f0) * valve_flow_2(p0, pv, ke * t0_, ke, be, rle, ae, ce), 0.0)
+                e1 = select(f1 < 1.0, (1.0 - f1) * valve_flow_2(p1, pv, ke * t1_, ke, be, rle, ae, ce), 0.0)
+                e2 = select(f2 < 1.0, (1.0 - f2) * valve_flow_2(p2, pv, ke * t2_, ke, be, rle, ae, ce), 0.0)
+            return ((qs - s0 - s1 - s2) * rt_s, (e0 + e1 + e2 - qv) * rt_v, s0 - e0, s1 - e1, s2 - e2, qs, qv)
 
         y = self._y
         m_start = (y[2], y[3], y[4])
@@ -755,6 +671,8 @@ class Pneumatics:
             self._sample_count = count
             self._sample()
         return None
+
+    _step_float = float_form(_step)
 
     # ------------------------------------------------------------ outputs
     def _outputs(self) -> None:
