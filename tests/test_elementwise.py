@@ -177,3 +177,38 @@ def test_float_form_runs_without_numpy(tmp_path):
     ''')
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+
+
+def test_pneumatics_one_source_arrays_equal_the_float_forms_element_by_element():
+    # the plant's dual functions on arrays whose elements take every branch (mixed within an array,
+    # so the split of _pressure_of_mass too), against their float forms one element at a time
+    from fmus.pneumatics import model as pm
+
+    m = pm.Pneumatics()
+    m.valve_delay_on, m.valve_delay_off = 3e-3, 2e-3
+    m.initialize(0.0)
+    pa, rho_a, n, inv_n, phi, pcol = m._pa, m._rho_a, m.n_poly, m._inv_n, m._phi, m._pcol
+    vb, c = m._vbase[0], m._compl[0]
+    rng = np.random.default_rng(11)
+    pressures = np.concatenate([rng.uniform(pa - 3 * pcol, pa + 4e4, 300), [pa, pa - pcol, pa - 1.0, pa + 1.0]])
+    masses = np.array([m.chamber_mass(0, float(p)) for p in pressures] + [0.0, -1e-9])
+    guesses = np.concatenate([pressures * (1.0 + rng.uniform(-0.01, 0.01, len(pressures))), [pa, pa]])
+
+    def same(arr, one, *cols):
+        for j in range(len(arr)):
+            want = one(*(float(v[j]) if isinstance(v, np.ndarray) else v for v in cols))
+            assert float(arr[j]).hex() == float(want).hex(), (j, [v[j] if isinstance(v, np.ndarray) else v for v in cols])
+
+    with ew.quiet_numpy():
+        for rigid in (False, True):
+            args = (vb, c, pa, rho_a, n, inv_n, guesses, 1.0 if rigid else phi, 0.0 if rigid else pcol)
+            same(pm._pressure_of_mass(masses, *args), pm._pressure_of_mass.float_form, masses, *args)
+        b, rl, a, cc = m._lam_exh
+        r = np.concatenate([rng.uniform(0.0, 1.0, 300), [0.0, b, rl, 1.0]])
+        same(pm.flow_function(r, b, rl, a, cc), pm.flow_function.float_form, r, b, rl, a, cc)
+        p1 = np.concatenate([rng.uniform(0.0, 3e5, 300), [0.0, 0.0, 1e5, 2e5]])
+        p2 = np.concatenate([rng.uniform(0.0, 3e5, 300), [0.0, 1e5, 1e5, 0.0]])
+        k2 = rng.uniform(1e-9, 1e-8, len(p1))
+        same(pm.valve_flow_2(p1, p2, 5e-9, k2, b, rl, a, cc), pm.valve_flow_2.float_form, p1, p2, 5e-9, k2, b, rl, a, cc)
+        d = np.concatenate([rng.uniform(0.0, 1.0, 300), [0.0, 1.0, 0.05, 0.99, -0.5, 1.5]])
+        same(m.effective_duty(d), m.effective_duty, d)

@@ -62,8 +62,8 @@ from __future__ import annotations
 import math
 import random
 
-from fmus.common.elementwise import (any_, dual, errors_ignored, exp, float_form, floor, is_scalar, log, logical_and,
-                                     logical_not, power, select, sqrt)
+from fmus.common.elementwise import (any_, all_, dual, errors_ignored, exp, float_form, floor, is_scalar, log,
+                                     logical_and, logical_not, logical_or, power, select, sqrt)
 from fmus.pneumatics.variables import ACTUATORS, TABLE
 
 AVERAGED, RESOLVED = 0, 1
@@ -140,107 +140,79 @@ def chamber_volume(p, vb, c, pa, phi, pc):
     return vb * phi if dv >= pc else vb * (1.0 - (1.0 - phi) * dv / pc)
 
 
-# The chamber's pressure from its mass.  Each Newton loop is written once, masked: on arrays every
-# element iterates until its own step is below 1e-11 p and then keeps its value, which is where the
-# scalar loop (the float form: ``active`` a bool, ``if not active: break``) stops.
 @dual
-def _pressure_above(m, vb, c, pa, rho_a, n, inv_n, guess, m_a):
-    """p >= pa of the stretching wall, V = vb + c (p - pa), for m > m_a = rho_a vb."""
-    if c <= 0.0:
-        return pa * power(m / m_a, n)
-    if n == 1.0:  # isothermal: c p^2 + (vb - c pa) p - m pa / rho_a = 0
-        bq = vb - c * pa
-        return (-bq + sqrt(bq * bq + 4.0 * c * m * pa / rho_a)) / (2.0 * c)
-    p = select(guess > pa, guess, pa * power(m / m_a, n))
-    active = p == p
-    for _ in range(50):
-        rho = rho_a * power(p / pa, inv_n)
-        v = vb + c * (p - pa)
-        dp = (m - rho * v) / (rho * (v * inv_n / p + c))
-        q = p + dp
-        q = select(q < pa, pa, q)
-        p = select(active, q, p)
-        active = logical_and(active, logical_not(logical_and(-1e-11 * q < dp, dp < 1e-11 * q)))
-        if not any_(active):
-            break
-    return p
+def _pressure_of_mass(m, vb, c, pa, rho_a, n, inv_n, guess, phi=1.0, pc=0.0):
+    """p with rho_a (p/pa)^(1/n) V(p) = m, V of ``chamber_volume`` (polytropic chamber); floats or
+    arrays (m, vb, guess).
 
-
-@dual
-def _pressure_below(m, vb, pa, rho_a, n, inv_n, guess, phi, pc, m_a):
-    """p <= pa, for 0 < m <= m_a = rho_a vb: rigid (pc <= 0 or phi >= 1), fully collapsed to phi vb,
-    or on the collapsing wall V = vb (1 - beta (pa - p)) between p_c = pa - pc and pa (Newton there:
-    the mass is increasing in p)."""
-    if pc <= 0.0 or phi >= 1.0:
-        return pa * power(m / m_a, n)
-    p_c = pa - pc
-    if p_c <= 0.0:
-        return pa * power(m / (m_a * phi), n)
-    m_col = rho_a * (p_c / pa) ** inv_n * vb * phi  # the mass where the wall is fully collapsed
-    wall = logical_not(m <= m_col)
-    if not any_(wall):
-        return pa * power(m / (m_a * phi), n)
-    beta = (1.0 - phi) / pc
-    with errors_ignored():
-        p = select(logical_and(p_c < guess, guess < pa), guess, pa - pc * (m_a - m) / (m_a - m_col))
-        active = wall
-        for _ in range(60):
+    Each Newton loop is written once, masked: on arrays every element iterates until its own step
+    is below 1e-11 p and then keeps its value, which is where the scalar loop (the float form:
+    ``active`` a bool, ``if not active: break``) stops.  An array whose elements take different
+    branches is split (``_pressure_of_mass_split``), each part solved by this same function."""
+    m_a = rho_a * vb  # mass at p = pa
+    high = m > m_a
+    if all_(high):  # above atmosphere: the stretching wall, V = vb + c (p - pa)
+        if c <= 0.0:
+            return pa * power(m / m_a, n)
+        if n == 1.0:  # isothermal: c p^2 + (vb - c pa) p - m pa / rho_a = 0
+            bq = vb - c * pa
+            return (-bq + sqrt(bq * bq + 4.0 * c * m * pa / rho_a)) / (2.0 * c)
+        p = select(guess > pa, guess, pa * power(m / m_a, n))
+        active = p == p
+        for _ in range(50):
             rho = rho_a * power(p / pa, inv_n)
-            w = 1.0 - beta * (pa - p)
-            dp = (m - rho * vb * w) / (rho * vb * (w * inv_n / p + beta))
+            v = vb + c * (p - pa)
+            dp = (m - rho * v) / (rho * (v * inv_n / p + c))
             q = p + dp
-            q = select(q < p_c, p_c, select(q > pa, pa, q))
-            p = select(active, q, p)
-            active = logical_and(active, logical_not(logical_and(-1e-11 * q < dp, dp < 1e-11 * q)))
+            p = select(active, select(q < pa, pa, q), p)
+            active = logical_and(active, logical_not(logical_and(-1e-11 * p < dp, dp < 1e-11 * p)))
             if not any_(active):
                 break
-        return select(wall, p, pa * power(m / (m_a * phi), n))
+        return p
+    if all_(logical_and(m > 0.0, logical_not(high))):  # at or below atmosphere
+        if pc <= 0.0 or phi >= 1.0:  # rigid
+            return pa * power(m / m_a, n)
+        p_c = pa - pc
+        if p_c <= 0.0:
+            return pa * power(m / (m_a * phi), n)
+        m_col = rho_a * (p_c / pa) ** inv_n * vb * phi  # the mass where the wall is fully collapsed
+        wall = logical_not(m <= m_col)
+        if not any_(wall):
+            return pa * power(m / (m_a * phi), n)
+        # the collapsing wall, V = vb (1 - beta (pa - p)) on [p_c, pa] (the mass increases with p)
+        beta = (1.0 - phi) / pc
+        with errors_ignored():
+            p = select(logical_and(p_c < guess, guess < pa), guess, pa - pc * (m_a - m) / (m_a - m_col))
+            active = wall
+            for _ in range(60):
+                rho = rho_a * power(p / pa, inv_n)
+                w = 1.0 - beta * (pa - p)
+                dp = (m - rho * vb * w) / (rho * vb * (w * inv_n / p + beta))
+                q = p + dp
+                p = select(active, select(q < p_c, p_c, select(q > pa, pa, q)), p)
+                active = logical_and(active, logical_not(logical_and(-1e-11 * p < dp, dp < 1e-11 * p)))
+                if not any_(active):
+                    break
+            return select(wall, p, pa * power(m / (m_a * phi), n))
+    if not any_(logical_or(high, m > 0.0)):
+        return select(m <= 0.0, 0.0, m)  # no air: 0 (m nan: nan)
+    return _pressure_of_mass_split(m, vb, c, pa, rho_a, n, inv_n, guess, phi, pc, high)
 
 
-_above_float, _below_float = _pressure_above.float_form, _pressure_below.float_form
-
-
-def _pressure_of_mass(m, vb, c, pa, rho_a, n, inv_n, guess, phi=1.0, pc=0.0):
-    """p with rho_a (p/pa)^(1/n) V(p) = m, V of ``chamber_volume`` (polytropic chamber).
-
-    The branch of m: ``_pressure_above`` / ``_pressure_below`` (their float forms for a float m; for
-    arrays ``_pressure_of_mass_batch`` gives each branch its elements)."""
-    if type(m) is not float and type(m) is not int:
-        return _pressure_of_mass_batch(m, vb, c, pa, rho_a, n, inv_n, guess, phi, pc)
-    if m <= 0.0:
-        return 0.0
-    m_a = rho_a * vb  # mass at p = pa
-    if m <= m_a:
-        return _below_float(m, vb, pa, rho_a, n, inv_n, guess, phi, pc, m_a)
-    return _above_float(m, vb, c, pa, rho_a, n, inv_n, guess, m_a)
-
-
-def _pressure_of_mass_batch(m, vb, c, pa, rho_a, n, inv_n, guess, phi, pc):
-    """``_pressure_of_mass`` for arrays: the elements of each branch gathered (the whole array when
-    they all take it) and solved by the same elementwise function."""
+def _pressure_of_mass_split(m, vb, c, pa, rho_a, n, inv_n, guess, phi, pc, high):
+    """An array whose elements take different branches of ``_pressure_of_mass``: the elements of
+    each branch gathered and solved by it (m <= 0: 0, m nan: nan)."""
     import numpy as np
 
+    solve = _pressure_of_mass.elementwise
     m = np.asarray(m, dtype=float)
-    if np.shape(vb) != m.shape:
-        vb = np.broadcast_to(np.asarray(vb, dtype=float), m.shape)
-    if np.shape(guess) != m.shape:
-        guess = np.broadcast_to(np.asarray(guess, dtype=float), m.shape)
-    m_a = rho_a * vb
-    above, below = _pressure_above.elementwise, _pressure_below.elementwise
-    with errors_ignored():
-        high = m > m_a
-        if high.all():  # the common case: the whole batch on one branch, no indexing
-            return above(m, vb, c, pa, rho_a, n, inv_n, guess, m_a)
-        low = (m > 0.0) & ~high
-        if low.all():
-            return below(m, vb, pa, rho_a, n, inv_n, guess, phi, pc, m_a)
-        out = np.zeros(m.shape)
-        if high.any():
-            i = np.flatnonzero(high)
-            out[i] = above(m[i], vb[i], c, pa, rho_a, n, inv_n, guess[i], m_a[i])
-        if low.any():
-            i = np.flatnonzero(low)
-            out[i] = below(m[i], vb[i], pa, rho_a, n, inv_n, guess[i], phi, pc, m_a[i])
+    vb = np.broadcast_to(np.asarray(vb, dtype=float), m.shape)
+    guess = np.broadcast_to(np.asarray(guess, dtype=float), m.shape)
+    out = np.where(m <= 0.0, 0.0, m)
+    for part in (high, (m > 0.0) & ~high):
+        if part.any():
+            i = np.flatnonzero(part)
+            out[i] = solve(m[i], vb[i], c, pa, rho_a, n, inv_n, guess[i], phi, pc)
     return out
 
 
@@ -601,14 +573,13 @@ class Pneumatics:
         rt_s, rt_v = 1.0 / self._cap_s, 1.0 / self._cap_v
         vb0, vb1, vb2 = self._vbase
         c0, c1, c2 = self._compl
-        pm = _pressure_of_mass
         pg = self._p  # pressure guesses for the Newton solves (updated in place)
 
         def deriv(y, f0, f1, f2):
             ps, pv, m0, m1, m2 = y
-            p0 = pg[0] = pm(m0, vb0, c0, pa, rho_a, n_poly, inv_n, pg[0], phi, pcol)
-            p1 = pg[1] = pm(m1, vb1, c1, pa, rho_a, n_poly, inv_n, pg[1], phi, pcol)
-            p2 = pg[2] = pm(m2, vb2, c2, pa, rho_a, n_poly, inv_n, pg[2], phi, pcol)
+            p0 = pg[0] = _pressure_of_mass(m0, vb0, c0, pa, rho_a, n_poly, inv_n, pg[0], phi, pcol)
+            p1 = pg[1] = _pressure_of_mass(m1, vb1, c1, pa, rho_a, n_poly, inv_n, pg[1], phi, pcol)
+            p2 = pg[2] = _pressure_of_mass(m2, vb2, c2, pa, rho_a, n_poly, inv_n, pg[2], phi, pcol)
             with errors_ignored():
                 # upstream temperature: polytropic chambers T = T_a (p/p_atm)^(1 - 1/n), k ~ sqrt(T0/T)
                 t0_ = select(p0 > 0.0, power(pa / p0, texp), 1.0)
@@ -655,7 +626,7 @@ class Pneumatics:
         self._pumped[0] = self._pumped[0] + q_in  # not in place: may be an array the outputs share
         self._pumped[1] = self._pumped[1] + q_out
         for j in range(3):
-            pg[j] = pm(y[2 + j], self._vbase[j], self._compl[j], pa, rho_a, n_poly, inv_n, pg[j], phi, pcol)
+            pg[j] = _pressure_of_mass(y[2 + j], self._vbase[j], self._compl[j], pa, rho_a, n_poly, inv_n, pg[j], phi, pcol)
         self.mdot_rear = (y[2] - m_start[0]) / h
         self.mdot_central = (y[3] - m_start[1]) / h
         self.mdot_front = (y[4] - m_start[2]) / h
