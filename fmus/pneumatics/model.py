@@ -55,7 +55,9 @@ transfer function ``V/V_s = 0.8 (p - p_min)/(p_max - p_min) + 0.1`` (differentia
 -range; gauge part: p_min = 0), limited to the rails, read by a ``sensor_adc_bits`` ADC and
 inverted; noise from ``random.Random(sensor_seed)`` is added to the pressure first.
 
-Plain Python, standard library only: this module ships inside the FMU.
+Plain Python, standard library only: this module ships inside the FMU.  The equations are written
+once with the elementwise primitives (``fmus/common/elementwise.py``): the FMU steps their float
+form (``float_form``, ``@dual``), the batch engine the same functions on numpy arrays.
 """
 from __future__ import annotations
 
