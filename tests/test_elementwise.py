@@ -203,6 +203,14 @@ def test_pneumatics_one_source_arrays_equal_the_float_forms_element_by_element()
         for rigid in (False, True):
             args = (vb, c, pa, rho_a, n, inv_n, guesses, 1.0 if rigid else phi, 0.0 if rigid else pcol)
             same(pm._pressure_of_mass(masses, *args), pm._pressure_of_mass.float_form, masses, *args)
+        # the batch's stacked chambers: a compliance per element, rigid (0) and stretching mixed;
+        # polytropic and isothermal
+        cmix = np.where(rng.random(len(masses)) < 0.5, 0.0, c)
+        for n_ in (n, 1.0):
+            inv = 1.0 / n_
+            ms = np.array([rho_a * (float(p) / pa) ** inv * vb for p in pressures] + [0.0, -1e-9])
+            args = (vb, cmix, pa, rho_a, n_, inv, guesses, phi, pcol)
+            same(pm._pressure_of_mass(ms, *args), pm._pressure_of_mass.float_form, ms, *args)
         b, rl, a, cc = m._lam_exh
         r = np.concatenate([rng.uniform(0.0, 1.0, 300), [0.0, b, rl, 1.0]])
         same(pm.flow_function(r, b, rl, a, cc), pm.flow_function.float_form, r, b, rl, a, cc)

@@ -65,8 +65,14 @@ def _mapped(fn, *args):
     """``fn`` (a ``math`` function) over the elements: the C library's result, bit for bit.  An
     element outside its domain (a masked-out lane of a select: ``log(0)``, ``exp(1000)``) gets what
     numpy gives there (nan, inf) instead of the exception."""
-    np = _np()
-    a = np.asarray(args[0], dtype=float)
+    np = _numpy or _np()
+    a = args[0]
+    if type(a) is np.ndarray and a.ndim == 1 and len(args) <= 2 and (len(args) == 1 or type(args[1]) in _SCALAR):
+        try:  # the common case, without the copies
+            return np.fromiter(map(fn, a.tolist(), *[repeat(v) for v in args[1:]]), float, a.size)
+        except (ValueError, OverflowError):
+            pass
+    a = np.asarray(a, dtype=float)
     if not all(type(v) in _SCALAR for v in args[1:]):  # e.g. power(x, y) with y an array too
         arrays = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in args))
         a, cols = arrays[0], [v.ravel().tolist() for v in arrays]
@@ -99,7 +105,7 @@ def select(cond, a, b):
     """``a if cond else b``, elementwise."""
     if type(cond) is bool:
         return a if cond else b
-    return _np().where(cond, a, b)
+    return (_numpy or _np()).where(cond, a, b)
 
 
 def choose(index, options):
@@ -113,19 +119,19 @@ def choose(index, options):
 def logical_and(a, b):
     if type(a) is bool and type(b) is bool:
         return a and b
-    return _np().logical_and(a, b)
+    return (_numpy or _np()).logical_and(a, b)
 
 
 def logical_or(a, b):
     if type(a) is bool and type(b) is bool:
         return a or b
-    return _np().logical_or(a, b)
+    return (_numpy or _np()).logical_or(a, b)
 
 
 def logical_not(a):
     if type(a) is bool:
         return not a
-    return _np().logical_not(a)
+    return (_numpy or _np()).logical_not(a)
 
 
 def as_int(cond):
@@ -192,10 +198,10 @@ def expm1(x):
 
 def power(x, y):
     """``x ** y`` (x > 0 where it matters); y a float."""
-    if is_scalar(x):
+    if type(x) in _SCALAR:
         return x ** y
-    np = _np()
-    if _libm_ok():
+    np = _numpy or _np()
+    if _exact_libm or (_exact_libm is None and _libm_ok()):
         return np.power(x, y)
     return _mapped(math.pow, x, y)  # math.pow and ** both call the C library's pow for floats
 
@@ -218,7 +224,7 @@ def round9(x):
 
 
 def sqrt(x):
-    return math.sqrt(x) if type(x) is _float or type(x) is int else _np().sqrt(x)
+    return math.sqrt(x) if type(x) is _float or type(x) is int else (_numpy or _np()).sqrt(x)
 
 
 class _Quiet:

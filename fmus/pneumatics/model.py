@@ -154,23 +154,26 @@ def _pressure_of_mass(m, vb, c, pa, rho_a, n, inv_n, guess, phi=1.0, pc=0.0):
     m_a = rho_a * vb  # mass at p = pa
     high = m > m_a
     if all_(high):  # above atmosphere: the stretching wall, V = vb + c (p - pa)
-        if c <= 0.0:
+        # (c may be an array, the stacked chambers of ``_chamber_pressures``: c <= 0 elements rigid)
+        if all_(c <= 0.0):  # rigid
             return pa * power(m / m_a, n)
-        if n == 1.0:  # isothermal: c p^2 + (vb - c pa) p - m pa / rho_a = 0
-            bq = vb - c * pa
-            return (-bq + sqrt(bq * bq + 4.0 * c * m * pa / rho_a)) / (2.0 * c)
-        p = select(guess > pa, guess, pa * power(m / m_a, n))
-        active = p == p
-        for _ in range(50):
-            rho = rho_a * power(p / pa, inv_n)
-            v = vb + c * (p - pa)
-            dp = (m - rho * v) / (rho * (v * inv_n / p + c))
-            q = p + dp
-            p = select(active, select(q < pa, pa, q), p)
-            active = logical_and(active, logical_not(logical_and(-1e-11 * p < dp, dp < 1e-11 * p)))
-            if not any_(active):
-                break
-        return p
+        with errors_ignored():
+            if n == 1.0:  # isothermal: c p^2 + (vb - c pa) p - m pa / rho_a = 0
+                bq = vb - c * pa
+                return select(c > 0.0, (-bq + sqrt(bq * bq + 4.0 * c * m * pa / rho_a)) / (2.0 * c),
+                              pa * power(m / m_a, n))
+            p = select(guess > pa, guess, pa * power(m / m_a, n))
+            active = c > 0.0
+            for _ in range(50):
+                rho = rho_a * power(p / pa, inv_n)
+                v = vb + c * (p - pa)
+                dp = (m - rho * v) / (rho * (v * inv_n / p + c))
+                q = p + dp
+                p = select(active, select(q < pa, pa, q), p)
+                active = logical_and(active, logical_not(logical_and(-1e-11 * p < dp, dp < 1e-11 * p)))
+                if not any_(active):
+                    break
+            return select(c > 0.0, p, pa * power(m / m_a, n))
     if all_(logical_and(m > 0.0, logical_not(high))):  # at or below atmosphere
         if pc <= 0.0 or phi >= 1.0:  # rigid
             return pa * power(m / m_a, n)
@@ -208,14 +211,29 @@ def _pressure_of_mass_split(m, vb, c, pa, rho_a, n, inv_n, guess, phi, pc, high)
 
     solve = _pressure_of_mass.elementwise
     m = np.asarray(m, dtype=float)
-    vb = np.broadcast_to(np.asarray(vb, dtype=float), m.shape)
-    guess = np.broadcast_to(np.asarray(guess, dtype=float), m.shape)
+    if np.shape(vb) != m.shape:
+        vb = np.broadcast_to(np.asarray(vb, dtype=float), m.shape)
+    if np.shape(guess) != m.shape:
+        guess = np.broadcast_to(np.asarray(guess, dtype=float), m.shape)
     out = np.where(m <= 0.0, 0.0, m)
     for part in (high, (m > 0.0) & ~high):
         if part.any():
             i = np.flatnonzero(part)
-            out[i] = solve(m[i], vb[i], c, pa, rho_a, n, inv_n, guess[i], phi, pc)
+            out[i] = solve(m[i], vb[i], c if is_scalar(c) else c[i], pa, rho_a, n, inv_n, guess[i], phi, pc)
     return out
+
+
+def _chamber_pressures(ms, vbs, cs, pa, rho_a, n, inv_n, guesses, phi, pc):
+    """The three chambers' ``_pressure_of_mass`` for a batch (arrays of K points), as one solve on
+    the stacked 3 K elements: a third of the numpy calls.  Each element's iterations are its own, so
+    every element ends where its own solve does.  The compliances are floats (one per chamber)."""
+    import numpy as np
+
+    k = max(np.size(v) for v in ms)
+    col = lambda vs: np.concatenate([v if type(v) is np.ndarray else np.full(k, v) for v in vs])  # noqa: E731
+    c = cs[0] if cs[0] == cs[1] == cs[2] else np.repeat(np.asarray(cs, dtype=float), k)
+    p = _pressure_of_mass.elementwise(col(ms), col(vbs), c, pa, rho_a, n, inv_n, col(guesses), phi, pc)
+    return p[:k], p[k:2 * k], p[2 * k:]
 
 
 def coil_threshold(delay_on: float, delay_off: float):
@@ -577,11 +595,18 @@ class Pneumatics:
         c0, c1, c2 = self._compl
         pg = self._p  # pressure guesses for the Newton solves (updated in place)
 
+        # a batch solves its three chambers' pressures as one (the same function on stacked arrays)
+        stacked = batch and is_scalar(c0) and is_scalar(c1) and is_scalar(c2)
+
         def deriv(y, f0, f1, f2):
             ps, pv, m0, m1, m2 = y
-            p0 = pg[0] = _pressure_of_mass(m0, vb0, c0, pa, rho_a, n_poly, inv_n, pg[0], phi, pcol)
-            p1 = pg[1] = _pressure_of_mass(m1, vb1, c1, pa, rho_a, n_poly, inv_n, pg[1], phi, pcol)
-            p2 = pg[2] = _pressure_of_mass(m2, vb2, c2, pa, rho_a, n_poly, inv_n, pg[2], phi, pcol)
+            if stacked:
+                p0, p1, p2 = pg[0], pg[1], pg[2] = _chamber_pressures(
+                    (m0, m1, m2), (vb0, vb1, vb2), (c0, c1, c2), pa, rho_a, n_poly, inv_n, pg, phi, pcol)
+            else:
+                p0 = pg[0] = _pressure_of_mass(m0, vb0, c0, pa, rho_a, n_poly, inv_n, pg[0], phi, pcol)
+                p1 = pg[1] = _pressure_of_mass(m1, vb1, c1, pa, rho_a, n_poly, inv_n, pg[1], phi, pcol)
+                p2 = pg[2] = _pressure_of_mass(m2, vb2, c2, pa, rho_a, n_poly, inv_n, pg[2], phi, pcol)
             with errors_ignored():
                 # upstream temperature: polytropic chambers T = T_a (p/p_atm)^(1 - 1/n), k ~ sqrt(T0/T)
                 t0_ = select(p0 > 0.0, power(pa / p0, texp), 1.0)
@@ -593,14 +618,15 @@ class Pneumatics:
                 x = 1.0 - (pa - pv) / pv_stall
                 qv = select(x > 0.0, qfv * pv * x, 0.0)
                 # valves: supply path (ON) and exhaust path (OFF), ISO 6358 with k of the upstream node
-                s0 = select(f0 > 0.0, f0 * valve_flow_2(ps, p0, ks, ks * t0_, bs, rls, as_, cs), 0.0)
-                s1 = select(f1 > 0.0, f1 * valve_flow_2(ps, p1, ks, ks * t1_, bs, rls, as_, cs), 0.0)
-                s2 = select(f2 > 0.0, f2 * valve_flow_2(ps, p2, ks, ks * t2_, bs, rls, as_, cs), 0.0)
-                e0 = select(f0 < 1.0, (1.0 - f0) * valve_flow_2(p0, pv, ke * t0_, ke, be, rle, ae, ce), 0.0)
-                e1 = select(f1 < 1.0, (1.0 - f1) * valve_flow_2(p1, pv, ke * t1_, ke, be, rle, ae, ce), 0.0)
-                e2 = select(f2 < 1.0, (1.0 - f2) * valve_flow_2(p2, pv, ke * t2_, ke, be, rle, ae, ce), 0.0)
+                s0 = select(f0 > 0.0, f0 * valve_flow_2(ps, p0, ks, ks * t0_, bs, rls, as_, cs), 0.0) if on[0] else 0.0
+                s1 = select(f1 > 0.0, f1 * valve_flow_2(ps, p1, ks, ks * t1_, bs, rls, as_, cs), 0.0) if on[1] else 0.0
+                s2 = select(f2 > 0.0, f2 * valve_flow_2(ps, p2, ks, ks * t2_, bs, rls, as_, cs), 0.0) if on[2] else 0.0
+                e0 = select(f0 < 1.0, (1.0 - f0) * valve_flow_2(p0, pv, ke * t0_, ke, be, rle, ae, ce), 0.0) if off[0] else 0.0
+                e1 = select(f1 < 1.0, (1.0 - f1) * valve_flow_2(p1, pv, ke * t1_, ke, be, rle, ae, ce), 0.0) if off[1] else 0.0
+                e2 = select(f2 < 1.0, (1.0 - f2) * valve_flow_2(p2, pv, ke * t2_, ke, be, rle, ae, ce), 0.0) if off[2] else 0.0
             return ((qs - s0 - s1 - s2) * rt_s, (e0 + e1 + e2 - qv) * rt_v, s0 - e0, s1 - e1, s2 - e2, qs, qv)
 
+        on, off = [True, True, True], [True, True, True]
         y = self._y
         m_start = (y[2], y[3], y[4])
         fsum = [0.0, 0.0, 0.0]
@@ -610,6 +636,9 @@ class Pneumatics:
             if resolved:
                 fr = self._open_fractions(t + i * hs, t + (i + 1) * hs)
             f0, f1, f2 = fr
+            # which valve paths carry flow in this substep (a batch: in any point; the others are 0)
+            on[0], on[1], on[2] = any_(f0 > 0.0), any_(f1 > 0.0), any_(f2 > 0.0)
+            off[0], off[1], off[2] = any_(f0 < 1.0), any_(f1 < 1.0), any_(f2 < 1.0)
             fsum[0] += f0
             fsum[1] += f1
             fsum[2] += f2
