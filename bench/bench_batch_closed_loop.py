@@ -11,7 +11,10 @@ both through ``run_sweep`` in this process (what the CLI calls), the same points
 are checked equal bit for bit.  ``--scale K1,K2,...`` then times the batch engine alone at other
 batch sizes on a shorter run (``--scale-stop-time``), per point-step, against the binary path's per
 point-step cost measured above: the batch size at which the ratio reaches 10x.  ``--profile`` prints
-where the batch step's time goes (cProfile, top functions).
+where the batch step's time goes (cProfile, top functions).  ``--base DIR`` (a checkout of other code,
+e.g. ``git worktree add /tmp/base <commit>``) times the batch engine alone of DIR and of this checkout
+on the same ``--points`` for ``--scale-stop-time`` s, alternately in fresh processes (``--repeat``
+each, best kept): the ratio of the two engines, less exposed to the machine's load than two sweeps.
 
     .venv/bin/python bench/bench_batch_closed_loop.py [--fmu-dir build/fmus] [--points 32] [--stop-time 10]
     .venv/bin/python bench/bench_batch_closed_loop.py --points 8 --stop-time 2 --scale 32,256,1024 --profile
@@ -108,6 +111,59 @@ def _batch_alone(n, stop_time, pwm, profile=False):
     return wall / steps
 
 
+_ALONE = """
+import json, sys, time
+sys.path.insert(0, {root!r})
+from orchestrator.batch import _params, run_closed_loop_group
+from orchestrator.scenario import load_scenario
+sc = load_scenario({scenario!r}, {{"simulation.stop_time": {stop!r}, "pneumatics.pwm_mode": {pwm!r}}})
+base = {{c: _params(sc, c) for c in ("controller", "pneumatics", "worm_dynamics")}}
+params = []
+for pt, st, pc in {points!r}:
+    p = {{c: dict(v) for c, v in base.items()}}
+    p["controller"].update(protrusion_time=pt, stance_time=st, p_ref_central_2=pc * 6894.757293168,
+                           p_ref_central_3=pc * 6894.757293168)
+    params.append(p)
+t0 = time.process_time()
+out = run_closed_loop_group(params, ["worm_dynamics.x1", "pneumatics.p_central"], sc.step_size, sc.n_steps, sc.start_time)
+wall = time.process_time() - t0
+print(json.dumps([wall / sc.n_steps, [float(v).hex() for k in sorted(out) for v in out[k]]]))
+"""
+
+
+def _batch_alone_in(root: Path, n, stop_time, pwm):
+    """(CPU seconds per step, final values) of the batch engine of the checkout at root, in a fresh process."""
+    import subprocess
+    import sys
+
+    code = _ALONE.format(root=str(root), scenario=str(SCENARIO), stop=stop_time, pwm=pwm, points=list(_points(n)))
+    import os
+
+    env = dict(os.environ, WORM_FMU_DIR=str((ROOT / "build" / "fmus").resolve()))  # model descriptions only
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(root), env=env)
+    if r.returncode:
+        return None, r.stderr.strip().splitlines()[-1]
+    per_step, values = json.loads(r.stdout.strip().splitlines()[-1])
+    return per_step, values
+
+
+def compare_base(base: Path, n, stop_time, pwm, repeat):
+    best = {"base": None, "this": None}
+    ends = {}
+    for r in range(repeat):
+        for name, root in (("base", base), ("this", ROOT)) if r % 2 == 0 else (("this", ROOT), ("base", base)):
+            per_step, values = _batch_alone_in(root, n, stop_time, pwm)
+            if per_step is None:
+                print(f"  {name} ({root}): failed: {values}")
+                return
+            best[name] = per_step if best[name] is None else min(best[name], per_step)
+            ends[name] = values
+    print(f"batch engine alone, {n} points of {stop_time:g} s, {pwm} PWM, CPU time, best of {repeat}:")
+    print(f"  base {base}: {best['base'] * 1e3:8.2f} ms per step   this {ROOT}: {best['this'] * 1e3:8.2f} ms per step")
+    print(f"  this/base: {best['this'] / best['base']:.3f} (speed-up {best['base'] / best['this']:.2f}x); "
+          f"same final values: {ends['base'] == ends['this']}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--fmu-dir", default="build/fmus")
@@ -117,7 +173,12 @@ def main():
     ap.add_argument("--scale-stop-time", type=float, default=0.5)
     ap.add_argument("--pwm", choices=("averaged", "resolved"), default="resolved")
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--base", default=None, help="compare the batch engine alone with the checkout at this path")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per engine with --base (default 3)")
     args = ap.parse_args()
+    if args.base:
+        compare_base(Path(args.base), args.points, args.scale_stop_time, args.pwm, args.repeat)
+        return
     fmu_dir = Path(args.fmu_dir)
     if not (fmu_dir / "pneumatics.fmu").exists():
         from fmus.build import build

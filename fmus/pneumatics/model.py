@@ -121,11 +121,14 @@ def valve_flow(p1: float, p2: float, k: float, b: float, r_lam: float, a: float,
 def valve_flow_2(p1, p2, k1, k2, b, r_lam, a, c):
     """``valve_flow`` with k1 for flow out of node 1 and k2 for flow out of node 2 (each its
     upstream air's temperature); floats or arrays (elementwise).  No flow out of an empty node."""
+    fwd = logical_not(p1 < p2)
     with errors_ignored():
-        fwd = p1 >= p2
-        up = p1 > 0.0
-        q = flow_function(select(fwd, select(up, p2 / p1, 1.0), p1 / p2), b, r_lam, a, c)
-        return select(fwd, select(up, k1 * p1 * q, 0.0), -k2 * p2 * q)
+        if not all_(fwd) and any_(fwd):  # an array with both directions: each element from its upstream node
+            q = valve_flow_2(select(fwd, p1, p2), select(fwd, p2, p1), select(fwd, k1, k2), 0.0, b, r_lam, a, c)
+            return select(fwd, q, -q)
+        if all_(fwd):
+            return select(p1 > 0.0, k1 * p1 * flow_function(p2 / p1, b, r_lam, a, c), 0.0)
+        return -k2 * p2 * flow_function(p1 / p2, b, r_lam, a, c)
 
 
 def chamber_volume(p, vb, c, pa, phi, pc):
