@@ -173,7 +173,7 @@ def _pressure_of_mass(m, vb, c, pa, rho_a, n, inv_n, guess, phi=1.0, pc=0.0):
                 dp = (m - rho * v) / (rho * (v * inv_n / p + c))
                 q = p + dp
                 p = select(active, select(q < pa, pa, q), p)
-                active = logical_and(active, logical_not(logical_and(-1e-11 * p < dp, dp < 1e-11 * p)))
+                active = logical_and(active, abs(dp) >= 1e-11 * p)  # p > 0: not -1e-11 p < dp < 1e-11 p
                 if not any_(active):
                     break
             return select(c > 0.0, p, pa * power(m / m_a, n))
@@ -198,7 +198,7 @@ def _pressure_of_mass(m, vb, c, pa, rho_a, n, inv_n, guess, phi=1.0, pc=0.0):
                 dp = (m - rho * vb * w) / (rho * vb * (w * inv_n / p + beta))
                 q = p + dp
                 p = select(active, select(q < p_c, p_c, select(q > pa, pa, q)), p)
-                active = logical_and(active, logical_not(logical_and(-1e-11 * p < dp, dp < 1e-11 * p)))
+                active = logical_and(active, abs(dp) >= 1e-11 * p)  # p > 0: not -1e-11 p < dp < 1e-11 p
                 if not any_(active):
                     break
             return select(wall, p, pa * power(m / (m_a * phi), n))
@@ -582,8 +582,8 @@ class Pneumatics:
         hs = h / n
         resolved = self.pwm_mode == RESOLVED
         if not resolved:
-            fr = [self.effective_duty(self.duty_rear), self.effective_duty(self.duty_central),
-                  self.effective_duty(self.duty_front)]
+            ed = self._effective_duty if batch else self._effective_duty_float
+            fr = [ed(self.duty_rear), ed(self.duty_central), ed(self.duty_front)]
         pa = self._pa
         rho_a, n_poly, inv_n, texp = self._rho_a, self.n_poly, self._inv_n, self._texp
         phi, pcol = self._phi, self._pcol
