@@ -621,14 +621,15 @@ class Pneumatics:
                 x = 1.0 - (pa - pv) / pv_stall
                 qv = select(x > 0.0, qfv * pv * x, 0.0)
                 # valves: supply path (ON) and exhaust path (OFF), ISO 6358 with k of the upstream node
-                s0 = select(f0 > 0.0, f0 * valve_flow_2(ps, p0, ks, ks * t0_, bs, rls, as_, cs), 0.0) if on0 else 0.0
-                s1 = select(f1 > 0.0, f1 * valve_flow_2(ps, p1, ks, ks * t1_, bs, rls, as_, cs), 0.0) if on1 else 0.0
-                s2 = select(f2 > 0.0, f2 * valve_flow_2(ps, p2, ks, ks * t2_, bs, rls, as_, cs), 0.0) if on2 else 0.0
-                e0 = select(f0 < 1.0, (1.0 - f0) * valve_flow_2(p0, pv, ke * t0_, ke, be, rle, ae, ce), 0.0) if off0 else 0.0
-                e1 = select(f1 < 1.0, (1.0 - f1) * valve_flow_2(p1, pv, ke * t1_, ke, be, rle, ae, ce), 0.0) if off1 else 0.0
-                e2 = select(f2 < 1.0, (1.0 - f2) * valve_flow_2(p2, pv, ke * t2_, ke, be, rle, ae, ce), 0.0) if off2 else 0.0
+                s0 = select(f0 > 0.0, f0 * valve_flow_2(ps, p0, ks, ks * t0_, bs, rls, as_, cs), 0.0) if any_on0 else 0.0
+                s1 = select(f1 > 0.0, f1 * valve_flow_2(ps, p1, ks, ks * t1_, bs, rls, as_, cs), 0.0) if any_on1 else 0.0
+                s2 = select(f2 > 0.0, f2 * valve_flow_2(ps, p2, ks, ks * t2_, bs, rls, as_, cs), 0.0) if any_on2 else 0.0
+                e0 = select(f0 < 1.0, (1.0 - f0) * valve_flow_2(p0, pv, ke * t0_, ke, be, rle, ae, ce), 0.0) if any_off0 else 0.0
+                e1 = select(f1 < 1.0, (1.0 - f1) * valve_flow_2(p1, pv, ke * t1_, ke, be, rle, ae, ce), 0.0) if any_off1 else 0.0
+                e2 = select(f2 < 1.0, (1.0 - f2) * valve_flow_2(p2, pv, ke * t2_, ke, be, rle, ae, ce), 0.0) if any_off2 else 0.0
             return ((qs - s0 - s1 - s2) * rt_s, (e0 + e1 + e2 - qv) * rt_v, s0 - e0, s1 - e1, s2 - e2, qs, qv)
 
+        any_on0 = any_on1 = any_on2 = any_off0 = any_off1 = any_off2 = True
         y = self._y
         m_start = (y[2], y[3], y[4])
         fsum = [0.0, 0.0, 0.0]
@@ -638,9 +639,9 @@ class Pneumatics:
             if resolved:
                 fr = self._open_fractions(t + i * hs, t + (i + 1) * hs)
             f0, f1, f2 = fr
-            # which valve paths carry flow in this substep (a batch: in any point; the others are 0)
-            on0, on1, on2 = any_(f0 > 0.0), any_(f1 > 0.0), any_(f2 > 0.0)
-            off0, off1, off2 = any_(f0 < 1.0), any_(f1 < 1.0), any_(f2 < 1.0)
+            if batch:  # a valve path open in no point in this substep is not computed (one point: its own branch)
+                any_on0, any_on1, any_on2 = any_(f0 > 0.0), any_(f1 > 0.0), any_(f2 > 0.0)
+                any_off0, any_off1, any_off2 = any_(f0 < 1.0), any_(f1 < 1.0), any_(f2 < 1.0)
             fsum[0] += f0
             fsum[1] += f1
             fsum[2] += f2
