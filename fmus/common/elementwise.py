@@ -397,11 +397,11 @@ class _Dual:
         self.__name__, self.__qualname__, self.__doc__ = fn.__name__, fn.__qualname__, fn.__doc__
         self.__module__, self.__wrapped__ = fn.__module__, fn
 
-    def __call__(self, *args):
-        for a in args:
+    def __call__(self, *args, **kwargs):
+        for a in args + tuple(kwargs.values()) if kwargs else args:
             if type(a) not in _SCALAR:
-                return self.elementwise(*args)
-        return self.float_form(*args)
+                return self.elementwise(*args, **kwargs)
+        return self.float_form(*args, **kwargs)
 
 
 def dual(fn):
