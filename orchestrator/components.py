@@ -58,6 +58,13 @@ class Component(ABC):
     def get_outputs(self) -> None:
         """Fill ``y_real``/``y_int``."""
 
+    def exchange_step(self, t: float, h: float) -> None:
+        """``set_inputs``, ``step(t, h)``, ``get_outputs``: one macro step as the master makes it.
+        A component may replace this with a faster equivalent (:class:`FMUComponent` does)."""
+        self.set_inputs()
+        self.step(t, h)
+        self.get_outputs()
+
     @abstractmethod
     def safe_stop(self) -> None:
         """Stop and release everything; must never raise and may be called twice."""
@@ -171,6 +178,55 @@ class FMUComponent(Component):
         self._vr_u_real, self._vr_u_int = vrs(real_inputs), vrs(int_inputs)
         self._vr_y_real, self._vr_y_int = vrs(real_outputs), vrs(int_outputs)
         self._n = tuple(ctypes.c_size_t(len(x)) for x in (real_inputs, int_inputs, real_outputs, int_outputs))
+        cls = type(self)
+        if (cls.set_inputs, cls.step, cls.get_outputs) == (FMUComponent.set_inputs, FMUComponent.step,
+                                                            FMUComponent.get_outputs):
+            self.exchange_step = self._exchange_step_function()
+
+    def _exchange_step_function(self):
+        """``set_inputs`` + ``step`` + ``get_outputs`` as one closure: the same FMI calls with the same
+        arguments in the same order, without three method calls and their look-ups, and through
+        function objects of the same library without ``argtypes`` (every argument is already the ctypes
+        object the C function takes, so ctypes passes it as it is instead of converting it per call)."""
+        lib = ctypes.CDLL(self._fmu.dll._name, handle=self._fmu.dll._handle)  # no second dlopen
+
+        def raw(name):
+            f = getattr(lib, name)
+            f.restype = ctypes.c_int
+            return f
+
+        c, check, double = ctypes.c_void_p(self._c), self._check, ctypes.c_double
+        set_real, set_int, do_step, get_real, get_int = (raw("fmi2SetReal"), raw("fmi2SetInteger"),
+                                                         raw("fmi2DoStep"), raw("fmi2GetReal"),
+                                                         raw("fmi2GetInteger"))
+        vur, vui, vyr, vyi = self._vr_u_real, self._vr_u_int, self._vr_y_real, self._vr_y_int
+        nur, nui, nyr, nyi = self._n
+        ur, ui, yr, yi = self.u_real, self.u_int, self.y_real, self.y_int
+        has_ur, has_ui, has_yr, has_yi = (bool(n.value) for n in self._n)
+
+        def exchange_step(t: float, h: float) -> None:
+            if has_ur:
+                st = set_real(c, vur, nur, ur)
+                if st:
+                    check("fmi2SetReal", st)
+            if has_ui:
+                st = set_int(c, vui, nui, ui)
+                if st:
+                    check("fmi2SetInteger", st)
+            self.time = t
+            st = do_step(c, double(t), double(h), 1)
+            if st:
+                check("fmi2DoStep", st)
+            if has_yr:
+                st = get_real(c, vyr, nyr, yr)
+                if st:
+                    check("fmi2GetReal", st)
+            if has_yi:
+                st = get_int(c, vyi, nyi, yi)
+                if st:
+                    check("fmi2GetInteger", st)
+
+        return exchange_step
 
     def _call(self, call: str, fn, *args):
         """A set-up call through fmpy (which raises on error status) turned into FMICallError."""

@@ -17,6 +17,7 @@ recorded so far are kept.
 """
 from __future__ import annotations
 
+import ctypes
 import time
 from dataclasses import dataclass
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
@@ -102,6 +103,7 @@ class Master:
             groups[key][1].append(idx)
             groups[key][2].append(col)
         self._rec = [(np.ctypeslib.as_array(arr), np.array(idx), np.array(cols)) for arr, idx, cols in groups.values()]
+        self._rec_sources = [(arr, np.array(idx), np.array(cols)) for arr, idx, cols in groups.values()]
 
     def _record(self, row: np.ndarray, t: float) -> None:
         row[0] = t
@@ -129,15 +131,21 @@ class Master:
         every = int(round(sc.record_interval / h))
         order = self.order
         links = [self.links[c.name] for c in order]
-        plan = list(zip(order, links))
+        # (links into the component, its set_inputs + step + get_outputs)
+        plan = [(lks, c.exchange_step) for c, lks in zip(order, links)]
+        steps = [c.exchange_step for c in order]
         jacobi = sc.algorithm == "jacobi"
         all_links = [lk for lks in links for lk in lks]
-        real_outs = [(c, c.y_real, len(c.real_outputs)) for c in order]
+        real_outs = [(c, c.y_real, len(c.real_outputs)) for c in order if c.real_outputs]
         # inputs as the first step will see them, so that the t0 row shows them too
         for u, ui, y, yi in all_links:
             u[ui] = y[yi]
+        stage = None
         if recorder is not None:
             self._record(recorder.row(), t0)
+            if hasattr(recorder, "extend"):
+                stage = _Stage(self._rec_sources, len(self.columns) + 1, recorder)
+                stage_row, stage_flush = stage.row, stage.flush
         wall0 = time.perf_counter()
         n = 0
         try:
@@ -146,20 +154,25 @@ class Master:
                 if jacobi:
                     for u, ui, y, yi in all_links:
                         u[ui] = y[yi]
-                    for comp in order:
-                        comp.set_inputs()
-                        comp.step(t, h)
-                        comp.get_outputs()
+                    for step in steps:
+                        step(t, h)
                 else:
-                    gauss_seidel_step(plan, t, h)
+                    for lks, step in plan:
+                        for u, ui, y, yi in lks:
+                            u[ui] = y[yi]
+                        step(t, h)
                 for comp, y, m in real_outs:
-                    if m:
-                        s = sum(y[:m])
-                        if s - s != 0.0:
-                            self._check_finite(comp, t + h)
+                    s = sum(y[:m])
+                    if s - s != 0.0:
+                        self._check_finite(comp, t + h)
                 if recorder is not None and (n + 1) % every == 0:
-                    self._record(recorder.row(), t0 + (n + 1) * h)
+                    if stage is not None:
+                        stage_row(t0 + (n + 1) * h)
+                    else:
+                        self._record(recorder.row(), t0 + (n + 1) * h)
                     if (n & 1023) == 0:
+                        if stage is not None:
+                            stage_flush()
                         recorder.maybe_flush()
                 if progress is not None and (n & 1023) == 0:
                     progress.update(n)
@@ -169,9 +182,53 @@ class Master:
             else:
                 n = n_steps
         finally:
+            if stage is not None:
+                stage.flush()
             self.stats = RunStats(n, t0 + n * h, time.perf_counter() - wall0)
         return self.stats
 
     def close(self) -> None:
         for comp in self.components.values():
             comp.safe_stop()
+
+
+class _Stage:
+    """Recorded rows of a run, staged: per recorded step one ``memmove`` of each source array (the
+    ctypes arrays the recorded variables live in) into a preallocated block, and the columns put in
+    their places for a whole block at once when it goes to the recorder (``recorder.extend``).  The
+    values are the same bytes (Integers become the same floats) as a row filled in place."""
+
+    def __init__(self, sources, width: int, recorder, capacity: int = 1024):
+        self.recorder, self.capacity, self.width = recorder, capacity, width
+        self.n = 0
+        self.time = np.empty(capacity)
+        self._copies = []   # (destination address of row 0, bytes per row, source array)
+        self._places = []   # (staged block, indices in it, columns of the row)
+        for arr, idx, cols in sources:
+            view = np.ctypeslib.as_array(arr)
+            block = np.empty((capacity, len(view)), dtype=view.dtype)
+            self._copies.append((block.ctypes.data, ctypes.sizeof(arr), arr))
+            self._places.append((block, idx, cols))
+        self._move = ctypes.memmove
+
+    def row(self, t: float) -> None:
+        n = self.n
+        if n == self.capacity:
+            self.flush()
+            n = 0
+        self.time[n] = t
+        move = self._move
+        for base, size, arr in self._copies:
+            move(base + n * size, arr, size)
+        self.n = n + 1
+
+    def flush(self) -> None:
+        n = self.n
+        if not n:
+            return
+        rows = np.empty((n, self.width))
+        rows[:, 0] = self.time[:n]
+        for block, idx, cols in self._places:
+            rows[:, cols] = block[:n][:, idx]
+        self.n = 0
+        self.recorder.extend(rows)

@@ -148,6 +148,17 @@ class Recorder:
         self._rows += 1
         return r
 
+    def extend(self, rows: np.ndarray) -> None:
+        """Append whole rows (time first), as if each had been filled through :meth:`row`."""
+        i, n = 0, len(rows)
+        while i < n:
+            if self._rows == BLOCK_ROWS:
+                self._flush_block()
+            k = min(n - i, BLOCK_ROWS - self._rows)
+            self._block[self._rows: self._rows + k] = rows[i: i + k]
+            self._rows += k
+            i += k
+
     def _flush_block(self) -> None:
         block = self._block[: self._rows]
         if self._rows:

@@ -1,8 +1,15 @@
 """Post-processing of a run, chosen by the scenario's ``[analysis] kind``.
 
 Each kind is a module here with ``summarize(result, scenario) -> dict`` (added
-to ``summary.json`` under ``analysis``) and ``plot(result, scenario, out_dir)
--> list of paths`` (PNG files).
+to ``summary.json`` under ``analysis``) and ``plot(result, scenario, out_dir,
+summary=None) -> list of paths`` (PNG files; ``summary`` is what ``summarize``
+returned, so that the plots do not compute it again).
+
+A legend placed with ``loc="best"`` inside an axes is taken out of the layout
+(``legend.set_in_layout(False)``): it lies inside the axes, so ``tight_layout``
+gives the same layout without it, and matplotlib searches its best place once,
+when the figure is saved, instead of also in ``tight_layout``'s pass (that
+search tests every candidate place against every point of every line).
 """
 from __future__ import annotations
 
@@ -26,5 +33,5 @@ def analyze(result, scenario, out_dir, plots: bool = True):
     summary = mod.summarize(result, scenario)
     files = []
     if plots and out_dir is not None:
-        files = [str(p) for p in mod.plot(result, scenario, Path(out_dir))]
+        files = [str(p) for p in mod.plot(result, scenario, Path(out_dir), summary=summary)]
     return summary, files

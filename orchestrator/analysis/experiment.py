@@ -317,7 +317,7 @@ def summarize(result, scenario=None) -> Dict[str, object]:
 
 
 # ---------------------------------------------------------------- plots
-def plot(result, scenario, out_dir) -> List[Path]:
+def plot(result, scenario, out_dir, summary=None) -> List[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -334,7 +334,7 @@ def plot(result, scenario, out_dir) -> List[Path]:
         window = (lo, min(t[-1], lo + 3 * period))
     sel = (t >= window[0]) & (t <= window[1])
     files = []
-    s = summarize(result, scenario)
+    s = summary if summary is not None else summarize(result, scenario)
 
     # Fig. 8 look-alike: central (top), front (middle), rear (bottom)
     fig, axes = plt.subplots(3, 1, figsize=(7.5, 7), sharex=True)
@@ -383,7 +383,7 @@ def plot(result, scenario, out_dir) -> List[Path]:
                  f"{s['average_speed_cm_s']:.3f} cm/s, stride {s['stride_length_cm']:.2f} cm "
                  f"(paper 2.79 cm)", fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8).set_in_layout(False)  # "best", inside the axes: see orchestrator/analysis/__init__.py
     fig.tight_layout()
     p = out_dir / "displacement.png"
     fig.savefig(p, dpi=120)

@@ -47,7 +47,7 @@ def _setting(scenario):
     return law, amp
 
 
-def plot(result, scenario, out_dir: Path):
+def plot(result, scenario, out_dir: Path, summary=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -58,9 +58,9 @@ def plot(result, scenario, out_dir: Path):
     a1.plot(t, result["worm_dynamics.x1"], label="$x_1$ (m1)")
     a1.plot(t, result["worm_dynamics.x2"], label="$x_2$ (m2)", ls="--")
     a1.set_ylabel("displacement [m]")
-    a1.legend()
+    a1.legend().set_in_layout(False)  # "best", inside the axes: see orchestrator/analysis/__init__.py
     a1.grid(alpha=0.3)
-    s = summarize(result, scenario)
+    s = summary if summary is not None else summarize(result, scenario)
     law, amp = _setting(scenario)
     a1.set_title(f"Fig. 4(a) look-alike ({law} friction, A = {amp:g} N): average speed "
                  f"{s['average_speed_cm_s']:.2f} cm/s (paper {s['paper_speed_cm_s']:.2f} cm/s)", fontsize=10)
@@ -68,7 +68,7 @@ def plot(result, scenario, out_dir: Path):
     a2.plot(t, result["worm_dynamics.v2"], label="$v_2$", lw=0.8, ls="--")
     a2.set_ylabel("velocity [m/s]")
     a2.set_xlabel("time [s]")
-    a2.legend()
+    a2.legend().set_in_layout(False)
     a2.grid(alpha=0.3)
     fig.tight_layout()
     out = [Path(out_dir) / "fig4a.png"]

@@ -8,7 +8,7 @@ def summarize(result, scenario) -> dict:
     return {"final": {c: float(result[c][-1]) for c in result.columns[1:]}} if len(result.time) else {}
 
 
-def plot(result, scenario, out_dir: Path):
+def plot(result, scenario, out_dir: Path, summary=None):
     import matplotlib
 
     matplotlib.use("Agg")
