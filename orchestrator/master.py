@@ -17,7 +17,6 @@ recorded so far are kept.
 """
 from __future__ import annotations
 
-import ctypes
 import time
 from dataclasses import dataclass
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
@@ -193,23 +192,23 @@ class Master:
 
 
 class _Stage:
-    """Recorded rows of a run, staged: per recorded step one ``memmove`` of each source array (the
-    ctypes arrays the recorded variables live in) into a preallocated block, and the columns put in
-    their places for a whole block at once when it goes to the recorder (``recorder.extend``).  The
-    values are the same bytes (Integers become the same floats) as a row filled in place."""
+    """Recorded rows of a run, staged: per recorded step each source array (a ctypes array the
+    recorded variables live in) is copied whole into a row of its own preallocated block, and the
+    columns are put in their places for a whole block at once when it goes to the recorder
+    (``recorder.extend``).  The values are the same bytes (Integers become the same floats) as a row
+    filled in place by :meth:`Master._record`."""
 
     def __init__(self, sources, width: int, recorder, capacity: int = 1024):
         self.recorder, self.capacity, self.width = recorder, capacity, width
         self.n = 0
         self.time = np.empty(capacity)
-        self._copies = []   # (destination address of row 0, bytes per row, source array)
+        self._copies = []   # (staged block, numpy view of the source array)
         self._places = []   # (staged block, indices in it, columns of the row)
         for arr, idx, cols in sources:
             view = np.ctypeslib.as_array(arr)
             block = np.empty((capacity, len(view)), dtype=view.dtype)
-            self._copies.append((block.ctypes.data, ctypes.sizeof(arr), arr))
+            self._copies.append((block, view))
             self._places.append((block, idx, cols))
-        self._move = ctypes.memmove
 
     def row(self, t: float) -> None:
         n = self.n
@@ -217,9 +216,8 @@ class _Stage:
             self.flush()
             n = 0
         self.time[n] = t
-        move = self._move
-        for base, size, arr in self._copies:
-            move(base + n * size, arr, size)
+        for block, view in self._copies:
+            block[n] = view
         self.n = n + 1
 
     def flush(self) -> None:
