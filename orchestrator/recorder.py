@@ -13,7 +13,6 @@ why), and the file is still renamed: the rows up to there stay readable.
 """
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
@@ -103,6 +102,7 @@ class Recorder:
         self._rows = 0
         self._blocks: List[np.ndarray] = []
         self._fmt = f"%.{precision}g"
+        self._row_fmt = ",".join([self._fmt] * n) + "\n"
         self._last_flush = time.monotonic()
         self._fh = None
         self.last_row: Optional[np.ndarray] = None
@@ -170,9 +170,8 @@ class Recorder:
             self._rows = 0
             self._last_flush = time.monotonic()
             if self._fh is not None:
-                buf = io.StringIO()
-                np.savetxt(buf, block, fmt=self._fmt, delimiter=",")
-                self._write(buf.getvalue().encode())
+                # what np.savetxt(fmt=self._fmt, delimiter=",") writes, row for row, in one % of the block
+                self._write(((self._row_fmt * n) % tuple(block.ravel().tolist())).encode())
                 self.rows_on_disk += n
         self._rows = 0
         self._last_flush = time.monotonic()
