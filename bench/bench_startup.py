@@ -8,6 +8,11 @@ CSV of every variable.  Also timed: the run with ``--in-process`` (the FMUs' Pyt
 directly, bit-identical) and the import of the CLI alone (``python -c 'import orchestrator.cli'``).
 Target: run / ecos at most 0.7.
 
+Breakdown printed below the table: for ``worm-cosim run`` (its best run) the stepping loop as its
+``summary.json`` reports it (``wall_time_s``, per step) and the rest of the process (start-up,
+imports, loading the FMUs, the CSV, the analysis and its two figures); for ecos, the same program
+run for 10 steps (about its fixed cost: start-up, loading, instantiation) and the rest per step.
+
     .venv/bin/python bench/bench_startup.py [--scenario scenarios/paper_experiment.toml] [--stop-time 30]
                                             [--baseline /tmp/base]   # before/after in the same run
 """
@@ -81,16 +86,28 @@ def main():
         runs.update({
             "start-up: import orchestrator.cli": lambda i: wall([sys.executable, "-c", "import orchestrator.cli"]),
         })
+        runs["ecos simulate, 10 steps"] = lambda i: wall(ecos[:7] + [repr(sc.start_time + 11 * h)] + ecos[8:],
+                                                         cwd=td, env=env)
         best = {k: float("inf") for k in runs}
+        walls = {k: [] for k in runs}
         for i in range(args.repeat):
             for k, f in runs.items():
-                best[k] = min(best[k], f(i))
+                walls[k].append(f(i))
+                best[k] = min(best[k], walls[k][-1])
+        import json
+
+        i_best = walls["worm-cosim run"].index(best["worm-cosim run"])
+        loop = json.loads((td / f"run{i_best}" / "summary.json").read_text())["wall_time_s"]
     n = sc.n_steps
     print(f"{sc.name}, {args.stop_time:g} s at {1 / sc.step_size:g} Hz ({n} steps), whole processes, "
           f"best of {args.repeat}, interleaved:")
     e = best["ecos simulate (SSP)"]
     for k, v in best.items():
         print(f"  {k:<36} {v:7.2f} s   {v / e:5.2f} x ecos")
+    run, e1 = best["worm-cosim run"], best["ecos simulate, 10 steps"]
+    print(f"  worm-cosim run: stepping loop {loop:.2f} s ({1e6 * loop / n:.0f} us/step), the rest of the process "
+          f"{run - loop:.2f} s")
+    print(f"  ecos simulate: 10-step process {e1:.2f} s, the rest {e - e1:.2f} s ({1e6 * (e - e1) / (n - 10):.0f} us/step)")
     if args.baseline:
         print(f"  run, this checkout / baseline: {best['worm-cosim run'] / best['baseline: run']:.2f}; --in-process: "
               f"{best['worm-cosim run --in-process'] / best['baseline: run --in-process']:.2f}")
