@@ -33,9 +33,7 @@ def gauss_seidel_step(plan, t: float, h: float) -> None:
     for comp, lks in plan:
         for u, ui, y, yi in lks:
             u[ui] = y[yi]
-        comp.set_inputs()
-        comp.step(t, h)
-        comp.get_outputs()
+        comp.exchange_step(t, h)  # set_inputs, step, get_outputs
 
 
 @dataclass
@@ -130,9 +128,7 @@ class Master:
         every = int(round(sc.record_interval / h))
         order = self.order
         links = [self.links[c.name] for c in order]
-        # (links into the component, its set_inputs + step + get_outputs)
-        plan = [(lks, c.exchange_step) for c, lks in zip(order, links)]
-        steps = [c.exchange_step for c in order]
+        plan = list(zip(order, links))
         jacobi = sc.algorithm == "jacobi"
         all_links = [lk for lks in links for lk in lks]
         real_outs = [(c, c.y_real, len(c.real_outputs)) for c in order if c.real_outputs]
@@ -153,13 +149,10 @@ class Master:
                 if jacobi:
                     for u, ui, y, yi in all_links:
                         u[ui] = y[yi]
-                    for step in steps:
-                        step(t, h)
+                    for comp in order:
+                        comp.exchange_step(t, h)
                 else:
-                    for lks, step in plan:
-                        for u, ui, y, yi in lks:
-                            u[ui] = y[yi]
-                        step(t, h)
+                    gauss_seidel_step(plan, t, h)
                 for comp, y, m in real_outs:
                     s = sum(y[:m])
                     if s - s != 0.0:
