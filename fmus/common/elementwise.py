@@ -67,9 +67,10 @@ def _mapped(fn, *args):
     numpy gives there (nan, inf) instead of the exception."""
     np = _numpy or _np()
     a = args[0]
-    if type(a) is np.ndarray and a.ndim == 1 and len(args) <= 2 and (len(args) == 1 or type(args[1]) in _SCALAR):
-        try:  # the common case, without the copies
-            return np.fromiter(map(fn, a.tolist(), *[repeat(v) for v in args[1:]]), float, a.size)
+    if type(a) is np.ndarray and len(args) <= 2 and (len(args) == 1 or type(args[1]) in _SCALAR):
+        try:  # the common case, without the copies (a 2-D block too: the feedforward's steps x points)
+            out = np.fromiter(map(fn, a.ravel().tolist(), *[repeat(v) for v in args[1:]]), float, a.size)
+            return out if a.ndim == 1 else out.reshape(a.shape)
         except (ValueError, OverflowError):
             pass
     a = np.asarray(a, dtype=float)
