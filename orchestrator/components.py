@@ -196,35 +196,29 @@ class FMUComponent(Component):
             return f
 
         c, check, double = ctypes.c_void_p(self._c), self._check, ctypes.c_double
-        set_real, set_int, do_step, get_real, get_int = (raw("fmi2SetReal"), raw("fmi2SetInteger"),
-                                                         raw("fmi2DoStep"), raw("fmi2GetReal"),
-                                                         raw("fmi2GetInteger"))
-        vur, vui, vyr, vyi = self._vr_u_real, self._vr_u_int, self._vr_y_real, self._vr_y_int
+        do_step = raw("fmi2DoStep")
         nur, nui, nyr, nyi = self._n
-        ur, ui, yr, yi = self.u_real, self.u_int, self.y_real, self.y_int
-        has_ur, has_ui, has_yr, has_yi = (bool(n.value) for n in self._n)
+        # (C function, its arguments, its name for an error): only the transfers that move a value
+        sets = [(raw(name), (c, vr, n, buf), name) for name, vr, n, buf in (
+            ("fmi2SetReal", self._vr_u_real, nur, self.u_real), ("fmi2SetInteger", self._vr_u_int, nui, self.u_int))
+            if n.value]
+        gets = [(raw(name), (c, vr, n, buf), name) for name, vr, n, buf in (
+            ("fmi2GetReal", self._vr_y_real, nyr, self.y_real), ("fmi2GetInteger", self._vr_y_int, nyi, self.y_int))
+            if n.value]
 
         def exchange_step(t: float, h: float) -> None:
-            if has_ur:
-                st = set_real(c, vur, nur, ur)
+            for fn, args, name in sets:
+                st = fn(*args)
                 if st:
-                    check("fmi2SetReal", st)
-            if has_ui:
-                st = set_int(c, vui, nui, ui)
-                if st:
-                    check("fmi2SetInteger", st)
+                    check(name, st)
             self.time = t
             st = do_step(c, double(t), double(h), 1)
             if st:
                 check("fmi2DoStep", st)
-            if has_yr:
-                st = get_real(c, vyr, nyr, yr)
+            for fn, args, name in gets:
+                st = fn(*args)
                 if st:
-                    check("fmi2GetReal", st)
-            if has_yi:
-                st = get_int(c, vyi, nyi, yi)
-                if st:
-                    check("fmi2GetInteger", st)
+                    check(name, st)
 
         return exchange_step
 
