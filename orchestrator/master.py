@@ -100,7 +100,6 @@ class Master:
             groups[key][1].append(idx)
             groups[key][2].append(col)
         self._rec = [(np.ctypeslib.as_array(arr), np.array(idx), np.array(cols)) for arr, idx, cols in groups.values()]
-        self._rec_sources = [(arr, np.array(idx), np.array(cols)) for arr, idx, cols in groups.values()]
 
     def _record(self, row: np.ndarray, t: float) -> None:
         row[0] = t
@@ -139,7 +138,7 @@ class Master:
         if recorder is not None:
             self._record(recorder.row(), t0)
             if hasattr(recorder, "extend"):
-                stage = _Stage(self._rec_sources, len(self.columns) + 1, recorder)
+                stage = _Stage(self._rec, len(self.columns) + 1, recorder)
                 stage_row, stage_flush = stage.row, stage.flush
         wall0 = time.perf_counter()
         n = 0
@@ -185,8 +184,9 @@ class Master:
 
 
 class _Stage:
-    """Recorded rows of a run, staged: per recorded step each source array (a ctypes array the
-    recorded variables live in) is copied whole into a row of its own preallocated block, and the
+    """Recorded rows of a run, staged: per recorded step each source array (a numpy view of the ctypes
+    array the recorded variables live in, as ``Master._rec`` holds them) is copied whole into a row of
+    its own preallocated block, and the
     columns are put in their places for a whole block at once when it goes to the recorder
     (``recorder.extend``).  The values are the same bytes (Integers become the same floats) as a row
     filled in place by :meth:`Master._record`."""
@@ -197,8 +197,7 @@ class _Stage:
         self.time = np.empty(capacity)
         self._copies = []   # (staged block, numpy view of the source array)
         self._places = []   # (staged block, indices in it, columns of the row)
-        for arr, idx, cols in sources:
-            view = np.ctypeslib.as_array(arr)
+        for view, idx, cols in sources:
             block = np.empty((capacity, len(view)), dtype=view.dtype)
             self._copies.append((block, view))
             self._places.append((block, idx, cols))
