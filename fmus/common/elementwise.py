@@ -63,27 +63,20 @@ def _libm_ok() -> bool:
 
 def _mapped(fn, *args):
     """``fn`` (a ``math`` function) over the elements: the C library's result, bit for bit.  An
-    element outside its domain (a masked-out lane of a select: ``log(0)``, ``exp(1000)``) gets what
-    numpy gives there (nan, inf) instead of the exception."""
+    element outside its domain (a masked-out lane of a select: ``log(0)``, ``exp(1000)``) gets nan
+    (a domain error) or inf (an overflow) instead of the exception."""
     np = _numpy or _np()
-    a = args[0]
-    if type(a) is np.ndarray and len(args) <= 2 and (len(args) == 1 or type(args[1]) in _SCALAR):
-        try:  # the common case, without the copies (a 2-D block too: the feedforward's steps x points)
-            out = np.fromiter(map(fn, a.ravel().tolist(), *[repeat(v) for v in args[1:]]), float, a.size)
-            return out if a.ndim == 1 else out.reshape(a.shape)
-        except (ValueError, OverflowError):
-            pass
-    a = np.asarray(a, dtype=float)
-    if not all(type(v) in _SCALAR for v in args[1:]):  # e.g. power(x, y) with y an array too
-        arrays = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in args))
-        a, cols = arrays[0], [v.ravel().tolist() for v in arrays]
-    else:
+    a = np.asarray(args[0], dtype=float)
+    if all(type(v) in _SCALAR for v in args[1:]):
         cols = [a.ravel().tolist()] + [repeat(v) for v in args[1:]]
+    else:  # e.g. power(x, y) with y an array too
+        arrays = np.broadcast_arrays(a, *(np.asarray(v, dtype=float) for v in args[1:]))
+        a, cols = arrays[0], [v.ravel().tolist() for v in arrays]
     try:
-        out = list(map(fn, *cols))
-    except (ValueError, OverflowError):
-        out = [_or_nan(fn, *v) for v in zip(*cols)]
-    return np.array(out).reshape(a.shape)
+        out = np.fromiter(map(fn, *cols), float, a.size)
+    except (ValueError, OverflowError):  # some lane outside the domain: that lane's nan or inf
+        out = np.array([_or_nan(fn, *v) for v in zip(*cols)], dtype=float)
+    return out.reshape(a.shape)
 
 
 def _or_nan(fn, *args):
@@ -346,15 +339,9 @@ def float_form(fn):
         raise TypeError(f"float_form: {fn.__qualname__} closes over {', '.join(code.co_freevars)}; "
                         f"pass them as arguments")
     globs = fn.__globals__
-    names, duals = {}, {}
-    mine = globals()
-    for name, value in globs.items():
-        if isinstance(value, _Dual):
-            duals[name] = value
-            continue
-        for primitive in _LAZY_CALLS + ("errors_ignored", "power") + tuple(_MATH_CALLS):
-            if value is mine[primitive]:
-                names[name] = primitive
+    rewritten = {id(globals()[p]): p for p in _LAZY_CALLS + ("errors_ignored", "power") + tuple(_MATH_CALLS)}
+    names = {name: rewritten[id(value)] for name, value in globs.items() if id(value) in rewritten}
+    duals = {name: value for name, value in globs.items() if isinstance(value, _Dual)}
     try:
         source = inspect.getsource(fn)
     except (OSError, TypeError) as exc:  # e.g. a module shipped as .pyc only
