@@ -1,10 +1,11 @@
-"""Cost of the FMU's float path of the controller and body models, against another checkout, in one run.
+"""Cost of the FMU's float path of the three models, against another checkout, in one run.
 
     python bench/bench_float_forms.py                    # this checkout alone (us per step)
     python bench/bench_float_forms.py --base /tmp/base   # and another checkout's models, with ratios
 
-The float paths of ``PID.update`` (``_update_float``) and of the body's ``_slide`` and
-``_event_flags`` (``_slide_float``, ``_event_flags_float``) are made by
+The float paths of ``PID.update`` (``_update_float``), of the body's ``_slide`` and
+``_event_flags`` (``_slide_float``, ``_event_flags_float``) and of the plant's ``_step`` and the
+functions it calls (``_step_float``, the ``@dual`` functions) are made by
 ``fmus.common.elementwise.float_form`` from the elementwise source; up to a0207b9 they were
 hand-written plain-branch twins.  Rows, one pure-Python step each (no FMI), floats only:
 
@@ -13,19 +14,21 @@ hand-written plain-branch twins.  Rows, one pure-Python step each (no FMI), floa
 ``body coulomb``          ``WormDynamics`` (two masses), stick-slip law, inputs as bench_body_step.py
 ``body paper``            the same with the paper's loop, which runs none of the changed code: its
                           ratio shows the noise of the measurement
+``plant averaged``        ``Pneumatics`` with the parameters of ``--scenario`` (the paper experiment),
+``plant resolved``        averaged or resolved PWM, replaying the duties and elongation its closed loop
+                          records (``orchestrator.monolithic``, this checkout, ``--stop-time`` s)
 
-``--base`` loads that checkout's ``fmus/controller/model.py`` and ``fmus/worm_dynamics/model.py``
-into this process under other module names (they import this checkout's ``fmus.common`` and
-``variables``, so those files must be the same in both: checked, else the script stops), and steps
-both versions side by side: the workload is cut into chunks, each chunk is timed for one version and
-then the other (alternating which goes first), with CPU time (``time.process_time``), and each chunk's
-fastest of ``--repeat`` rounds counts, so machine noise hits both alike.  The final states of both
-versions must be equal (checked).  Not a test: timing only; the ratio is ``this / base``.
+``--base`` imports that checkout's whole ``fmus`` package into this process beside this one's (the
+modules loaded so far are set aside and put back), and steps both versions side by side: the
+workload is cut into chunks, each chunk is timed for one version and then the other (alternating
+which goes first), with CPU time (``time.process_time``), and each chunk's fastest of ``--repeat``
+rounds counts, so machine noise hits both alike.  The final states of both versions must be equal
+(checked).  Not a test: timing only; the ratio is ``this / base``.
 """
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import importlib
 import sys
 import time
 from pathlib import Path
@@ -33,29 +36,53 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-MODELS = {"controller": "fmus/controller/model.py", "worm_dynamics": "fmus/worm_dynamics/model.py"}
+PLANT_OUTPUTS = ("p_rear", "p_central", "p_front", "p_supply", "p_vacuum", "m_air_central", "f_a", "mu1", "mu2",
+                 "p_rear_meas", "duty_eff_rear", "m_pumped_in")
 
 
-def _load(path: Path, name: str):
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+def _import_from(root: Path):
+    """The controller, body and plant model modules of the checkout at root, its own ``fmus`` package
+    (the ``fmus`` modules loaded so far are set aside and put back, so both versions live here)."""
+    names = ("fmus.controller.model", "fmus.worm_dynamics.model", "fmus.pneumatics.model")
+    saved = {k: v for k, v in sys.modules.items() if k == "fmus" or k.startswith("fmus.")}
+    for k in saved:
+        del sys.modules[k]
+    sys.path.insert(0, str(root))
+    try:
+        mods = [importlib.import_module(n) for n in names]
+        for mod in mods:
+            if not Path(mod.__file__).resolve().is_relative_to(root.resolve()):
+                raise SystemExit(f"--base {root}: imported {mod.__file__} instead")
+        return mods
+    finally:
+        sys.path.remove(str(root))
+        for k in [k for k in sys.modules if k == "fmus" or k.startswith("fmus.")]:
+            del sys.modules[k]
+        sys.modules.update(saved)
 
 
-def _same_dependencies(base: Path) -> None:
-    """The files the two model modules import must be this checkout's (they are imported from here)."""
-    deps = sorted((ROOT / "fmus" / "common").glob("*.py")) + [ROOT / "fmus/controller/variables.py",
-                                                             ROOT / "fmus/worm_dynamics/variables.py"]
-    for f in deps:
-        other = base / f.relative_to(ROOT)
-        if not other.exists() or other.read_bytes() != f.read_bytes():
-            raise SystemExit(f"{other} differs from {f}: the base's models would run with this checkout's "
-                             f"{f.relative_to(ROOT)}; compare checkouts that share it")
+def _plant_inputs(scenario: str, stop_time: float):
+    """For averaged and resolved PWM: (the plant's parameters as its FMU gets them, the recorded rows of
+    its inputs (duty_rear, duty_central, duty_front, elongation), the step size)."""
+    from orchestrator import load_scenario
+    from orchestrator.monolithic import make_model, run_closed_loop
+    from fmus.pneumatics.variables import TABLE
+
+    sc = load_scenario(scenario, {"simulation.stop_time": stop_time})
+    params = {n: dict(spec.parameters) for n, spec in sc.components.items()}
+    names = ["pneumatics.duty_rear", "pneumatics.duty_central", "pneumatics.duty_front", "pneumatics.elongation"]
+    out = {}
+    for pwm in ("averaged", "resolved"):
+        p = {c: dict(v) for c, v in params.items()}
+        p["pneumatics"]["pwm_mode"] = pwm
+        rec = run_closed_loop(p, stop_time=stop_time, step_size=sc.step_size, record=names)
+        resolved = make_model("pneumatics", p["pneumatics"])  # units and mode names resolved
+        values = {v.name: getattr(resolved, v.name) for v in TABLE if v.causality == "parameter"}
+        out[pwm] = (values, list(zip(*(rec[n].tolist() for n in names))), sc.step_size)
+    return out
 
 
-def _workloads(ctl, wd):
+def _workloads(ctl, wd, pn, plant_inputs):
     """name -> (make, steps): make() gives a fresh ``one(i)`` (one step) and ``final()`` (its state)."""
     def pid():
         p = ctl.PID()
@@ -90,8 +117,25 @@ def _workloads(ctl, wd):
             return one, lambda: (w.x1, w.v1, w.x2, w.v2, w.f1, w.f2, w.stuck1, w.stuck2, w.events)
         return make
 
+    def plant(pwm):
+        values, rows, h = plant_inputs[pwm]
+
+        def make():
+            m = pn.Pneumatics()
+            for k, v in values.items():
+                setattr(m, k, v)
+            m.initialize(0.0)
+
+            def one(i):
+                m.duty_rear, m.duty_central, m.duty_front, m.elongation = rows[i]
+                m.step(i * h, h)
+            return one, lambda: [float(getattr(m, o)).hex() for o in PLANT_OUTPUTS]
+        return make
+
     return {"PID.update alone": (pid, 20000), "controller pid_gait": (controller, 10000),
-            "body coulomb": (body(wd.COULOMB), 20000), "body paper": (body(wd.PAPER), 20000)}
+            "body coulomb": (body(wd.COULOMB), 20000), "body paper": (body(wd.PAPER), 20000),
+            "plant averaged": (plant("averaged"), len(plant_inputs["averaged"][1])),
+            "plant resolved": (plant("resolved"), len(plant_inputs["resolved"][1]))}
 
 
 def _measure(versions, make_of, steps: int, chunk: int, repeat: int):
@@ -121,16 +165,18 @@ def main() -> None:
     ap.add_argument("--base", type=Path, help="another checkout (e.g. a git worktree of main) to compare with")
     ap.add_argument("--repeat", type=int, default=10, help="rounds; each chunk's fastest counts (default 10)")
     ap.add_argument("--chunk", type=int, default=500, help="steps per timed chunk (default 500)")
+    ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper_experiment.toml"),
+                    help="the plant's parameters and its recorded inputs (default: the paper experiment)")
+    ap.add_argument("--stop-time", type=float, default=2.0, help="plant inputs recorded, seconds (default 2)")
     a = ap.parse_args()
     from fmus.controller import model as ctl
+    from fmus.pneumatics import model as pn
     from fmus.worm_dynamics import model as wd
 
-    loads = {"this": _workloads(ctl, wd)}
+    plant_inputs = _plant_inputs(a.scenario, a.stop_time)
+    loads = {"this": _workloads(ctl, wd, pn, plant_inputs)}
     if a.base is not None:
-        base = a.base.resolve()
-        _same_dependencies(base)
-        loads["base"] = _workloads(_load(base / MODELS["controller"], "base_controller_model"),
-                                   _load(base / MODELS["worm_dynamics"], "base_worm_dynamics_model"))
+        loads["base"] = _workloads(*_import_from(a.base.resolve()), plant_inputs)
     versions = tuple(v for v in ("base", "this") if v in loads)
     print(f"us/step, CPU time, best of {a.repeat} per {a.chunk}-step chunk" +
           ("" if a.base is None else f"; base = {a.base}"))
