@@ -83,6 +83,7 @@ def _timed_sweep(sc, out, fmu_dir, batch):
 
 def _batch_alone(n, stop_time, pwm, profile=False):
     """Seconds per step of the batch engine on n points (no sweep machinery)."""
+    from fmus.common.vartable import PSI
     from orchestrator.batch import _params, run_closed_loop_group
     from orchestrator.scenario import load_scenario
 
@@ -91,8 +92,8 @@ def _batch_alone(n, stop_time, pwm, profile=False):
     params = []
     for pt, st, pc in _points(n):
         p = {c: dict(v) for c, v in base.items()}
-        p["controller"].update(protrusion_time=pt, stance_time=st, p_ref_central_2=pc * 6894.757293168,
-                               p_ref_central_3=pc * 6894.757293168)
+        p["controller"].update(protrusion_time=pt, stance_time=st, p_ref_central_2=pc * PSI,
+                               p_ref_central_3=pc * PSI)
         params.append(p)
     steps = sc.n_steps
     if profile:
@@ -114,6 +115,7 @@ def _batch_alone(n, stop_time, pwm, profile=False):
 _ALONE = """
 import json, sys, time
 sys.path.insert(0, {root!r})
+from fmus.common.vartable import PSI
 from orchestrator.batch import _params, run_closed_loop_group
 from orchestrator.scenario import load_scenario
 sc = load_scenario({scenario!r}, {{"simulation.stop_time": {stop!r}, "pneumatics.pwm_mode": {pwm!r}}})
@@ -121,8 +123,7 @@ base = {{c: _params(sc, c) for c in ("controller", "pneumatics", "worm_dynamics"
 params = []
 for pt, st, pc in {points!r}:
     p = {{c: dict(v) for c, v in base.items()}}
-    p["controller"].update(protrusion_time=pt, stance_time=st, p_ref_central_2=pc * 6894.757293168,
-                           p_ref_central_3=pc * 6894.757293168)
+    p["controller"].update(protrusion_time=pt, stance_time=st, p_ref_central_2=pc * PSI, p_ref_central_3=pc * PSI)
     params.append(p)
 t0 = time.process_time()
 out = run_closed_loop_group(params, ["worm_dynamics.x1", "pneumatics.p_central"], sc.step_size, sc.n_steps, sc.start_time)

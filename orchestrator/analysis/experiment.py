@@ -49,9 +49,10 @@ from typing import Dict, List
 
 import numpy as np
 
+from fmus.common.vartable import PSI
+
 from . import metrics
 
-PSI = 6894.757293168361
 ACTUATORS = ("rear", "central", "front")
 PAPER = {
     "stride_length_m": 0.0279,

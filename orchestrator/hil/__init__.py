@@ -48,6 +48,8 @@ from typing import Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
+from fmus.common.vartable import PSI
+
 from ..components import Component
 from ..errors import CosimError, ScenarioError
 from ..recorder import Result, write_summary
@@ -59,8 +61,6 @@ from .plausibility import PressureModel
 from .safety import LatchError, Safety
 
 __all__ = ["run_hil", "parse_hil", "HilConfig", "DaqBackend", "DaqError", "Shutdown", "BACKENDS"]
-
-PSI = 6894.757293168361
 
 
 class Shutdown(BaseException):

@@ -113,6 +113,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from fmus.common.vartable import PSI
+
 from ..errors import CosimError, ScenarioError
 from ..units import to_si
 
@@ -125,7 +127,7 @@ CLOCKS = ("wall", "lockstep")
 # counters per product, for the "three valves on two counters" check
 PRODUCT_COUNTERS = {"PCI-6229": 2, "PCIe-6259": 2, "PCI-6221": 2, "USB-6229": 2, "PCIe-6321": 4, "PCIe-6363": 4}
 _EXTRA_UNITS = {"V": (1.0, "V"), "mV": (1e-3, "V"), "us": (1e-6, "s"), "kHz": (1e3, "Hz"),
-                "psi/s": (6894.757293168361, "Pa/s"), "Pa/s": (1.0, "Pa/s"), "kPa/s": (1e3, "Pa/s")}
+                "psi/s": (PSI, "Pa/s"), "Pa/s": (1.0, "Pa/s"), "kPa/s": (1e3, "Pa/s")}
 
 
 class DaqError(CosimError):
@@ -154,7 +156,7 @@ class SensorConfig:
     input_range: Tuple[float, float] = (0.0, 5.0)
     supply: float = 5.0
     p_min: float = 0.0
-    p_max: float = 5.0 * 6894.757293168361
+    p_max: float = 5.0 * PSI
     out_min: float = 0.10
     out_max: float = 0.90
     band: Tuple[float, float] = (0.25, 4.75)
@@ -197,20 +199,20 @@ class SafetyConfig:
     watchdog_line: str = ""
     watchdog_timeout: float = 0.05
     latch_file: str = ""
-    model_tolerance: float = 0.5 * 6894.757293168361
+    model_tolerance: float = 0.5 * PSI
     model_ticks: int = 50
-    max_rate: float = 100 * 6894.757293168361
+    max_rate: float = 100 * PSI
     rate_ticks: int = 2
     model_warmup: float = 0.05
     writer_timeout: float = 2.0
-    disagree_tolerance: float = 0.5 * 6894.757293168361
+    disagree_tolerance: float = 0.5 * PSI
     disagree_ticks: int = 20
     fill_time: float = 0.05
     fill_duty: float = 0.8
-    fill_rise: float = 0.03 * 6894.757293168361
+    fill_rise: float = 0.03 * PSI
     vent_time: float = 0.2
-    vent_above: float = 0.2 * 6894.757293168361
-    vent_fall: float = 0.1 * 6894.757293168361
+    vent_above: float = 0.2 * PSI
+    vent_fall: float = 0.1 * PSI
     response_ticks: int = 10
 
 
@@ -525,7 +527,7 @@ def parse_hil(scenario, overrides: Optional[Dict[str, object]] = None) -> HilCon
             raise ctx.error(t, "channel", f"{channel!r} is not an analog input like \"Dev1/ai0\"")
         supply = ctx.quantity(t, s, "supply", 5.0, "V", positive=True, allow_zero=False)
         p_min = ctx.quantity(t, s, "p_min", 0.0, "Pa")
-        p_max = ctx.quantity(t, s, "p_max", 5.0 * 6894.757293168361, "Pa")
+        p_max = ctx.quantity(t, s, "p_max", 5.0 * PSI, "Pa")
         if not p_max > p_min:
             raise ctx.error(t, "p_max", f"{p_max:g} Pa must be above p_min = {p_min:g} Pa")
         out_min = ctx.quantity(t, s, "out_min", 0.10, "1")
@@ -654,25 +656,25 @@ def parse_hil(scenario, overrides: Optional[Dict[str, object]] = None) -> HilCon
         watchdog_timeout=ctx.quantity("hil.safety", sf, "watchdog_timeout", 0.05, "s", positive=True,
                                       allow_zero=False),
         latch_file=ctx.string("hil.safety", sf, "latch_file", None),
-        model_tolerance=ctx.quantity("hil.safety", sf, "model_tolerance", 0.5 * 6894.757293168361, "Pa",
+        model_tolerance=ctx.quantity("hil.safety", sf, "model_tolerance", 0.5 * PSI, "Pa",
                                      positive=True, allow_zero=False),
         model_ticks=ctx.integer("hil.safety", sf, "model_ticks", 50, 1),
-        max_rate=ctx.quantity("hil.safety", sf, "max_rate", 100 * 6894.757293168361, "Pa/s", positive=True,
+        max_rate=ctx.quantity("hil.safety", sf, "max_rate", 100 * PSI, "Pa/s", positive=True,
                               allow_zero=False),
         rate_ticks=ctx.integer("hil.safety", sf, "rate_ticks", 2, 1),
         model_warmup=ctx.quantity("hil.safety", sf, "model_warmup", 0.05, "s", positive=True),
         writer_timeout=ctx.quantity("hil.safety", sf, "writer_timeout", 2.0, "s", positive=True,
                                     allow_zero=False),
-        disagree_tolerance=ctx.quantity("hil.safety", sf, "disagree_tolerance", 0.5 * 6894.757293168361, "Pa",
+        disagree_tolerance=ctx.quantity("hil.safety", sf, "disagree_tolerance", 0.5 * PSI, "Pa",
                                         positive=True, allow_zero=False),
         disagree_ticks=ctx.integer("hil.safety", sf, "disagree_ticks", 20, 1),
         fill_time=ctx.quantity("hil.safety", sf, "fill_time", 0.05, "s", positive=True, allow_zero=False),
         fill_duty=ctx.quantity("hil.safety", sf, "fill_duty", 0.8, "1", positive=True, allow_zero=False),
-        fill_rise=ctx.quantity("hil.safety", sf, "fill_rise", 0.03 * 6894.757293168361, "Pa", positive=True,
+        fill_rise=ctx.quantity("hil.safety", sf, "fill_rise", 0.03 * PSI, "Pa", positive=True,
                                allow_zero=False),
         vent_time=ctx.quantity("hil.safety", sf, "vent_time", 0.2, "s", positive=True, allow_zero=False),
-        vent_above=ctx.quantity("hil.safety", sf, "vent_above", 0.2 * 6894.757293168361, "Pa"),
-        vent_fall=ctx.quantity("hil.safety", sf, "vent_fall", 0.1 * 6894.757293168361, "Pa", positive=True,
+        vent_above=ctx.quantity("hil.safety", sf, "vent_above", 0.2 * PSI, "Pa"),
+        vent_fall=ctx.quantity("hil.safety", sf, "vent_fall", 0.1 * PSI, "Pa", positive=True,
                                allow_zero=False),
         response_ticks=ctx.integer("hil.safety", sf, "response_ticks", 10, 1),
     )

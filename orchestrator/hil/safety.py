@@ -56,6 +56,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import List, Optional
 
+from fmus.common.vartable import PSI
+
 from ..errors import CosimError
 from .daq import HilConfig, Tick, ai_channels
 from .plausibility import INEFFECTIVE_PULSE
@@ -64,7 +66,6 @@ KINDS = ("sensor_band", "sensor_stale", "sensor_rate", "sensor_implausible", "ov
          "model_overpressure", "sensor_disagree", "sensor_unresponsive", "overrun", "gap", "daq_error", "exception",
          "signal", "interrupt", "log_overflow", "log_writer")
 LATCHING = ("overpressure", "model_overpressure")
-PSI = 6894.757293168361
 
 
 @dataclass
