@@ -10,6 +10,19 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _private_cache(tmp_path_factory):
+    """The batch engine's compiled C loops (``fmus/common/vector_libm.py``) go to a folder of the
+    session, not the user's cache (``$WORM_COSIM_CACHE``; subprocesses inherit it)."""
+    old = os.environ.get("WORM_COSIM_CACHE")
+    os.environ["WORM_COSIM_CACHE"] = str(tmp_path_factory.mktemp("worm_cosim_cache"))
+    yield
+    if old is None:
+        os.environ.pop("WORM_COSIM_CACHE", None)
+    else:
+        os.environ["WORM_COSIM_CACHE"] = old
+
+
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory) -> Path:
     """A folder holding worm_dynamics.fmu, pneumatics.fmu and controller.fmu, freshly built.

@@ -18,8 +18,10 @@ when the module is imported, and a traceback in it points at that source's own l
 Bit-identity for arrays: +, -, *, /, sqrt, floor and comparisons are IEEE operations, the same in
 numpy and in Python.  Transcendental functions are not: numpy's own SIMD code (AVX512F/AVX512_SKX)
 may differ from the C library's in the last bit.  ``sin``, ``exp``, ``log``, ``expm1``, ``power`` therefore
-use numpy only where numpy calls the C library too (no AVX512 on the machine), and otherwise map
-Python's ``math`` over the elements (exact, slower).  ``round9`` checks the rare case where numpy's
+use numpy only where numpy calls the C library too (no AVX512 on the machine), and otherwise the C
+library's own functions in a loop over the array (``fmus/common/vector_libm.py``, compiled on first
+use; not shipped in the FMUs), or, without a C compiler, Python's ``math`` mapped over the elements
+(exact, slower).  ``round9`` checks the rare case where numpy's
 ``rint(x * 1e9) / 1e9`` can differ from Python's correctly rounded ``round(x, 9)`` and falls back.
 """
 from __future__ import annotations
@@ -34,15 +36,18 @@ _float = float
 _SCALAR = (float, int, bool)
 _exact_libm = None  # numpy's exp/log/pow are the C library's (decided on the first array)
 _numpy = None
+_ndarray = None  # numpy.ndarray, once numpy is imported
+_vector = None  # the C library's loops over arrays (vector_libm), False: not available; see _loops
+_C_MIN = 16  # below this many elements _mapped is faster than a call of the C loop
 _quiet = False  # numpy's floating-point warnings already off (set by the batch engine for its run)
 
 
 def _np():
-    global _numpy
+    global _numpy, _ndarray
     if _numpy is None:
         import numpy
 
-        _numpy = numpy
+        _numpy, _ndarray = numpy, numpy.ndarray
     return _numpy
 
 
@@ -59,6 +64,46 @@ def _libm_ok() -> bool:
             from numpy.core._multiarray_umath import __cpu_features__ as feats
         _exact_libm = not any(feats.get(k) for k in ("AVX512F", "AVX512_SKX", "AVX512_SPR"))
     return _exact_libm
+
+
+def _loops():
+    """The C library's loops over arrays (``vector_libm.load()``), or False (no compiler; inside an
+    FMU, which does not ship them and steps floats only)."""
+    global _vector
+    if _vector is None:
+        try:
+            from . import vector_libm
+        except ImportError:
+            _vector = False
+        else:
+            _vector = vector_libm.load() or False
+    return _vector
+
+
+def _exact(fn, *args):
+    """``fn`` (a ``math`` function) over the elements, the C library's bits: its loop over the array
+    (from ``vector_libm``), or for a short array or without the loops ``_mapped``."""
+    loops = _vector if _vector is not None else _loops()
+    if loops:
+        a = args[0]
+        n = a.size if type(a) is _ndarray else (_numpy or _np()).size(a)
+        if len(args) > 1 and type(args[1]) is _ndarray:
+            n = max(n, args[1].size)
+        if n >= _C_MIN:
+            return loops[fn](*args)
+    return _mapped(fn, *args)
+
+
+def transcendental_path() -> str:
+    """How ``sin``, ``exp``, ``log``, ``expm1`` and ``power`` compute arrays here: ``numpy`` (its
+    kernels are the C library's), ``C loops`` (``vector_libm``) or ``math mapped: <why>``."""
+    if _libm_ok():
+        return "numpy"
+    if _loops():
+        return "C loops"
+    from . import vector_libm
+
+    return f"math mapped: {vector_libm.reason() or 'the C loops are not available'}"
 
 
 def _mapped(fn, *args):
@@ -165,7 +210,7 @@ def key_of(x):
 def sin(x):
     if type(x) is _float or type(x) is int:
         return math.sin(x)
-    return _np().sin(x) if _libm_ok() else _mapped(math.sin, x)
+    return _np().sin(x) if _libm_ok() else _exact(math.sin, x)
 
 
 def floor(x):
@@ -175,29 +220,29 @@ def floor(x):
 def exp(x):
     if is_scalar(x):
         return math.exp(x)
-    return _np().exp(x) if _libm_ok() else _mapped(math.exp, x)
+    return _np().exp(x) if _libm_ok() else _exact(math.exp, x)
 
 
 def log(x):
     if is_scalar(x):
         return math.log(x)
-    return _np().log(x) if _libm_ok() else _mapped(math.log, x)
+    return _np().log(x) if _libm_ok() else _exact(math.log, x)
 
 
 def expm1(x):
     if is_scalar(x):
         return math.expm1(x)
-    return _np().expm1(x) if _libm_ok() else _mapped(math.expm1, x)
+    return _np().expm1(x) if _libm_ok() else _exact(math.expm1, x)
 
 
 def power(x, y):
-    """``x ** y`` (x > 0 where it matters); y a float."""
-    if type(x) in _SCALAR:
+    """``x ** y`` (x > 0 where it matters)."""
+    if type(x) in _SCALAR and type(y) in _SCALAR:
         return x ** y
     np = _numpy or _np()
     if _exact_libm or (_exact_libm is None and _libm_ok()):
         return np.power(x, y)
-    return _mapped(math.pow, x, y)  # math.pow and ** both call the C library's pow for floats
+    return _exact(math.pow, x, y)  # math.pow and ** both call the C library's pow for floats
 
 
 def round9(x):

@@ -1,0 +1,204 @@
+"""The C library's own ``sin``, ``exp``, ``log``, ``expm1`` and ``pow`` over numpy arrays, for the batch
+engine on machines where numpy's own SIMD kernels may differ from them in the last bit (AVX-512; see
+``fmus/common/elementwise.py``).
+
+``native/vector_libm.c`` is a loop per function that calls the C library's function element by
+element: the same ``libm`` that Python's ``math`` module calls in this process, so the results are
+``math``'s bit for bit (``tests/test_vector_libm.py``).  It is compiled on first use with the C
+compiler the FMU binaries need (``fmus.common.native.find_compiler``: ``$CC``, else ``cc``/``gcc``),
+with IEEE semantics kept (``FLAGS``: no fast-math, no contraction, no builtins, no vectorisation, so
+no libmvec variant is swapped in), and cached as ``vector_libm-<key>.so`` in ``cache_dir()``
+(``$WORM_COSIM_CACHE``, else ``$XDG_CACHE_HOME/worm-cosim``, else ``~/.cache/worm-cosim``), the key a
+hash of the source, the flags and the compiler.  The file is written under a temporary name and
+renamed, so sweep workers compiling at once do not see each other's half-written files.
+``worm-cosim build`` builds it too.
+
+``load()`` gives the loops (a dict from the ``math`` function to its array function), or None if
+there is no compiler, the compile fails, or the loaded loops do not reproduce ``math`` on a few test
+values; ``reason()`` then says why, and the batch engine maps ``math`` over the elements instead
+(exact, slower).  Not shipped in the FMUs (which step floats only); standard library and numpy.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import math
+import os
+import platform
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Callable, Dict, Optional
+
+SOURCE = Path(__file__).resolve().parent / "native" / "vector_libm.c"
+#: IEEE semantics: no fast-math, no FMA contraction, no builtin folding of sin/exp/..., no
+#: auto-vectorisation (which could call libmvec's vector variants instead of libm's functions)
+FLAGS = ("-shared", "-fPIC", "-O2", "-fno-fast-math", "-ffp-contract=off", "-fno-builtin",
+         "-fno-tree-vectorize", "-fvisibility=hidden")
+LIBS = ("-lm",)
+CACHE_ENV = "WORM_COSIM_CACHE"
+_VERSION = 1  # vl_version() of the source this loader is written for
+
+_loops = None      # load()'s answer once made: a dict, or False
+_reason = ""       # why load() gave None
+
+
+def cache_dir() -> Path:
+    """``$WORM_COSIM_CACHE``, else ``$XDG_CACHE_HOME/worm-cosim``, else ``~/.cache/worm-cosim``."""
+    given = os.environ.get(CACHE_ENV)
+    if given:
+        return Path(given)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".cache"
+    return base / "worm-cosim"
+
+
+def library_path(compiler: str) -> Path:
+    """Where the loops compiled by ``compiler`` are cached: keyed by the source, the flags, the
+    machine and the compiler (its resolved path, size and modification time)."""
+    real = os.path.realpath(compiler)
+    st = os.stat(real)
+    h = hashlib.sha256()
+    for part in (SOURCE.read_bytes(), repr((FLAGS, LIBS, platform.machine(), real, st.st_size,
+                                            st.st_mtime_ns)).encode()):
+        h.update(part)
+        h.update(b"\0")
+    return cache_dir() / f"vector_libm-{h.hexdigest()[:16]}.so"
+
+
+def build(cc: Optional[str] = None) -> Path:
+    """The cached library, compiled first if it is not there yet.  Raises ``RuntimeError`` (no
+    compiler, the compile failed: its stderr) or ``OSError`` (the cache folder is not writable)."""
+    from .native import find_compiler
+
+    compiler = find_compiler(cc)
+    if compiler is None:
+        raise RuntimeError(f"no C compiler found ({cc or os.environ.get('CC') or 'cc/gcc'})")
+    path = library_path(compiler)
+    if path.exists():
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        cmd = [compiler, *FLAGS, "-o", tmp, SOURCE.name, *LIBS]
+        try:
+            proc = subprocess.run(cmd, cwd=SOURCE.parent, capture_output=True, text=True)
+        except OSError as exc:
+            raise RuntimeError(f"could not run {compiler}: {exc}") from exc
+        if proc.returncode != 0:
+            raise RuntimeError(f"compiling {SOURCE} failed (exit {proc.returncode}): $ {' '.join(cmd)}\n"
+                               f"{proc.stderr.strip()}")
+        os.replace(tmp, path)  # atomic: a reader sees no file or a whole one
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def _functions(lib) -> Dict[Callable, Callable]:
+    import numpy as np
+
+    from_buffer, byref, c_double, c_size_t = ctypes.c_char.from_buffer, ctypes.byref, ctypes.c_double, ctypes.c_size_t
+    asarray, empty, ascontiguousarray = np.asarray, np.empty, np.ascontiguousarray
+    broadcast_shapes, broadcast_to = np.broadcast_shapes, np.broadcast_to
+
+    def _in(a):
+        """A pointer to ``a`` (float64, C-contiguous, not empty) for the call."""
+        try:
+            return byref(from_buffer(a))
+        except TypeError:  # a read-only array (e.g. a broadcast view): a writable copy
+            return byref(from_buffer(a.copy()))
+
+    def unary(name):
+        cfn = getattr(lib, name)
+        cfn.restype = None
+
+        def fn(x):
+            a = asarray(x, dtype=float, order="C")
+            out = empty(a.shape)
+            if a.size:
+                cfn(_in(a), byref(from_buffer(out)), c_size_t(a.size))
+            return out
+
+        fn.__name__ = name
+        return fn
+
+    pow_aa, pow_as, pow_sa = lib.vl_pow, lib.vl_pow_scalar, lib.vl_scalar_pow
+    pow_aa.restype = pow_as.restype = pow_sa.restype = None
+
+    def power(x, y):
+        """``pow`` elementwise: ``x`` and ``y`` floats or arrays (broadcast)."""
+        if type(y) in (float, int, bool):
+            a = asarray(x, dtype=float, order="C")
+            out = empty(a.shape)
+            if a.size:
+                pow_as(_in(a), c_double(y), byref(from_buffer(out)), c_size_t(a.size))
+            return out
+        if type(x) in (float, int, bool):
+            b = asarray(y, dtype=float, order="C")
+            out = empty(b.shape)
+            if b.size:
+                pow_sa(c_double(x), _in(b), byref(from_buffer(out)), c_size_t(b.size))
+            return out
+        a, b = asarray(x, dtype=float, order="C"), asarray(y, dtype=float, order="C")
+        if a.shape != b.shape:  # read-only broadcast views, copied contiguous
+            shape = broadcast_shapes(a.shape, b.shape)
+            a, b = (ascontiguousarray(broadcast_to(v, shape)) for v in (a, b))
+        out = empty(a.shape)
+        if a.size:
+            pow_aa(_in(a), _in(b), byref(from_buffer(out)), c_size_t(a.size))
+        return out
+
+    return {math.sin: unary("vl_sin"), math.exp: unary("vl_exp"), math.log: unary("vl_log"),
+            math.expm1: unary("vl_expm1"), math.pow: power}
+
+
+#: values the loaded loops must reproduce (``math``'s bits) before they are used
+_PROBE = (0.0, -0.0, 5e-324, 1e-310, 2.2250738585072014e-308, 1e-300, 1e-8, 0.1, 0.5, 0.7853981633974483,
+          1.0, 1.5, 2.0, 3.141592653589793, 10.0, 100.5, 709.5, 1e6, 1e22, 1e300, -1e-8, -0.5, -3.0, -700.0)
+
+
+def _check(loops) -> str:
+    """'' if the loops give ``math``'s bits on ``_PROBE`` (where ``math`` gives a number), else what
+    differs."""
+    import numpy as np
+
+    xs = np.array(_PROBE)
+    cases = [(fn, (xs,), fn) for fn in (math.sin, math.exp, math.log, math.expm1)]
+    cases += [(math.pow, (np.abs(xs), 1.37), lambda v: math.pow(abs(v), 1.37)),
+              (math.pow, (1.37, xs), lambda v: math.pow(1.37, v)),
+              (math.pow, (np.abs(xs), xs), lambda v: math.pow(abs(v), v))]
+    for fn, args, ref in cases:
+        got = loops[fn](*args)
+        for v, g in zip(_PROBE, got.tolist()):
+            try:
+                want = ref(v)
+            except (ValueError, OverflowError):
+                continue
+            if want.hex() != g.hex() and not (want != want and g != g):
+                return f"the C loop gives {g!r} for math.{fn.__name__} at {v!r}, math gives {want!r}"
+    return ""
+
+
+def load() -> Optional[Dict[Callable, Callable]]:
+    """The loops, keyed by the ``math`` function they reproduce (``math.pow`` -> ``power(x, y)``),
+    compiled and cached on first use; None if they are not available (``reason()`` says why).  The
+    answer is kept for the process."""
+    global _loops, _reason
+    if _loops is None:
+        try:
+            lib = ctypes.CDLL(str(build()))
+            if lib.vl_version() != _VERSION:
+                raise RuntimeError(f"the cached library is version {lib.vl_version()}, not {_VERSION}")
+            loops = _functions(lib)
+            _reason = _check(loops)
+            _loops = False if _reason else loops
+        except (RuntimeError, OSError, AttributeError) as exc:
+            _reason, _loops = " ".join(str(exc).split())[:400] or type(exc).__name__, False
+    return _loops or None
+
+
+def reason() -> str:
+    """Why ``load()`` gave None ('' if it did not, or was not called)."""
+    return _reason
