@@ -108,6 +108,13 @@ def cmd_build(args):
               segments=args.segments)
     except ValueError as exc:
         raise CosimError(str(exc)) from None
+    from fmus.common import vector_libm
+
+    try:  # the batch engine's exact sin/exp/log/pow loops, so that the first sweep does not compile them
+        print(f"built {vector_libm.build()} (the batch engine's C library loops)")
+    except (RuntimeError, OSError) as exc:
+        print(f"note: the batch engine's C library loops were not built ({' '.join(str(exc).split())[:300]}); "
+              f"on AVX-512 machines it maps Python's math instead (exact, slower)", file=sys.stderr)
     return 0
 
 
@@ -182,6 +189,13 @@ def cmd_sweep(args):
     if batch is None:  # the default: say which engine runs, and why not the batch engine
         print("sweep: batch engine (points stepped together in numpy, bit-identical to the FMUs; --no-batch runs "
               "the FMUs)" if use_batch else f"sweep: FMUs (not the batch engine: {reason})", file=sys.stderr)
+    if use_batch:
+        from fmus.common.elementwise import transcendental_path
+
+        path = transcendental_path()
+        if path.startswith("math mapped"):  # numpy's sin/exp/... not exact here and no C loops
+            print(f"sweep: sin/exp/log/pow map Python's math over the points (exact, slower): the C loops "
+                  f"(fmus/common/vector_libm.py) are not available: {path.split(': ', 1)[1]}", file=sys.stderr)
     table = run_sweep(args.scenario, args.out, workers=args.workers,
                       overrides=overrides, fmu_dir=args.fmu_dir,
                       progress=args.progress, scheduler=args.scheduler, restart=args.restart, batch=batch)

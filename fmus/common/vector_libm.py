@@ -87,8 +87,9 @@ def build(cc: Optional[str] = None) -> Path:
         except OSError as exc:
             raise RuntimeError(f"could not run {compiler}: {exc}") from exc
         if proc.returncode != 0:
-            raise RuntimeError(f"compiling {SOURCE} failed (exit {proc.returncode}): $ {' '.join(cmd)}\n"
-                               f"{proc.stderr.strip()}")
+            err = proc.stderr.strip()
+            raise RuntimeError(f"compiling {SOURCE.name} with {compiler} failed (exit {proc.returncode})"
+                               + (f": {err}" if err else f"; the command was {' '.join(cmd)}"))
         os.replace(tmp, path)  # atomic: a reader sees no file or a whole one
     finally:
         if os.path.exists(tmp):
