@@ -113,16 +113,20 @@ _CHUNK = 1024  # time steps of the feedforward evaluated at once
 class _Body(WormDynamics):
     """The body model with its ZOH map ``x+ = Ad x + Bd u`` evaluated on the four rows at once, no
     per-element surface choice where every point has one surface (``surface_scale_0 ==
-    surface_scale_1``: the model's ``select`` would give that value everywhere), and the outputs
-    that feed nothing (``x_cm``, ``elongation``) computed after the last step only.
+    surface_scale_1``: the model's ``select`` would give that value everywhere), the friction limits
+    then computed for a block of steps at once (they depend on the feedforward's mu only), and the
+    outputs that feed nothing (``x_cm``, ``elongation``) computed after the last step only.
 
     For every element these are the products and sums of ``WormDynamics._advance``, in its order
-    (``ad[i][0] x0 + ad[i][1] x1 + ... + bd[i][2] u2``, left to right), on (4, K) arrays: 13 array
-    operations per step instead of 52.  Returns a (4, K) array; its rows become the state.
+    (``ad[i][0] x0 + ad[i][1] x1 + ... + bd[i][2] u2``, left to right): the 28 products as one
+    (7, 4, K) array operation, then the six sums of (4, K) rows.  Returns a (4, K) array; its rows
+    become the state.  The limits are ``WormDynamics.friction_limits`` itself on (steps, K) arrays of
+    mu: the same operations for every element.
     """
 
     _cols_of = None
     _outputs_deferred = False
+    _limits = None  # friction_limits() of the current step, from block_limits
 
     def _outputs(self):
         # x_cm and elongation feed nothing inside a step: while stepping they are computed once, at the
@@ -130,27 +134,53 @@ class _Body(WormDynamics):
         if not self._outputs_deferred:
             super()._outputs()
 
-    def _scale(self, position):
+    def _one_surface(self) -> bool:
         s0, s1 = self.surface_scale_0, self.surface_scale_1
-        if type(s0) is float and type(s1) is float and repr(s0) == repr(s1):  # one surface for every point
-            return s0
+        return type(s0) is float and type(s1) is float and repr(s0) == repr(s1)
+
+    def _scale(self, position):
+        if self._one_surface():  # one surface for every point
+            return self.surface_scale_0
         return super()._scale(position)
+
+    def friction_limits(self):
+        return super().friction_limits() if self._limits is None else self._limits
+
+    def block_limits(self, mu1, mu2):
+        """``friction_limits()`` for a block of steps (mu1, mu2: (steps, K) arrays): a list of the
+        masses' (steps, K) limits, or None where the limits depend on the state (two surfaces)."""
+        if self.n != 2 or not self._one_surface():
+            return None
+        saved = self.mu1, self.mu2
+        self.mu1, self.mu2 = mu1, mu2
+        try:
+            return WormDynamics.friction_limits(self)
+        finally:
+            self.mu1, self.mu2 = saved
 
     def _advance(self, d, x, u):
         if d is not self._cols_of:
             ad, bd = d
-            self._cols = [np.array([[row[j]] for row in ad]) for j in range(4)] + \
-                         [np.array([[row[j]] for row in bd]) for j in range(3)]
+            self._coef = np.array([[[row[j]] for row in ad] for j in range(4)] +
+                                  [[[row[j]] for row in bd] for j in range(3)])  # (7, 4, 1)
             self._cols_of = d
-        c = self._cols
-        acc = c[0] * x[0]
-        for cj, xj in zip(c[1:], (x[1], x[2], x[3], u[0], u[1], u[2])):
-            acc += cj * xj
+        z = np.array((*x, *u))[:, None, :]  # (7, 1, K)
+        if z.dtype != float or z.ndim != 3:  # not seven float rows of K: the products one by one
+            c = self._coef
+            acc = c[0] * x[0]
+            for cj, xj in zip(c[1:], (x[1], x[2], x[3], u[0], u[1], u[2])):
+                acc += cj * xj
+            return acc
+        p = self._coef * z  # p[j][i] = coefficient j of row i times the j-th of x0..x3, u0..u2
+        acc = p[0] + p[1]
+        for j in range(2, 7):
+            acc += p[j]
         return acc
 
 
-def _feedforward_rows(ctrl, t0: float, h: float, n_steps: int, k: int):
-    """``ctrl.feedforward(t0 + n h)`` for n = 0 .. n_steps - 1, one (f_a, mu1, mu2) of K-arrays per step.
+def _feedforward_blocks(ctrl, t0: float, h: float, n_steps: int, k: int):
+    """``ctrl.feedforward(t0 + n h)`` for n = 0 .. n_steps - 1, in blocks of ``_CHUNK`` steps: (f_a,
+    mu1, mu2), each a (steps, K) array, row n for step n.
 
     In feedforward mode the controller is a function of t and its parameters alone (no inputs, no
     state) written elementwise, so it is evaluated on (steps x points) blocks of ``_CHUNK`` steps:
@@ -160,7 +190,7 @@ def _feedforward_rows(ctrl, t0: float, h: float, n_steps: int, k: int):
     for n0 in range(0, n_steps, _CHUNK):
         n = np.arange(n0, min(n0 + _CHUNK, n_steps), dtype=float)
         t = (t0 + n * h)[:, None]
-        yield from zip(*(np.broadcast_to(v, (len(n), k)) for v in ctrl.feedforward(t)))
+        yield tuple(np.broadcast_to(v, (len(n), k)) for v in ctrl.feedforward(t))
 
 
 def _stacked(values):
@@ -215,9 +245,16 @@ def run_batch(source, points: Sequence[Mapping[str, object]], finals: Sequence[s
         for name in ("body_length", "surface_boundary", "surface_scale_0", "surface_scale_1"):
             setattr(body, name, arr(name))
         body._outputs_deferred = True
-        for n, inputs in enumerate(_feedforward_rows(ctrl, t0, h, n_steps, len(idx))):
-            ctrl.f_a, ctrl.mu1, ctrl.mu2 = body.f_a, body.mu1, body.mu2 = inputs
-            body.step(t0 + n * h, h)
+        n = 0
+        for f_a, mu1, mu2 in _feedforward_blocks(ctrl, t0, h, n_steps, len(idx)):
+            limits = body.block_limits(mu1, mu2)
+            for j in range(len(f_a)):
+                ctrl.f_a, ctrl.mu1, ctrl.mu2 = body.f_a, body.mu1, body.mu2 = f_a[j], mu1[j], mu2[j]
+                if limits is not None:
+                    body._limits = [limits[0][j], limits[1][j]]
+                body.step(t0 + n * h, h)
+                n += 1
+        body._limits = None
         body._outputs_deferred = False
         body._outputs()
         for f in finals:
