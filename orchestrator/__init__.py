@@ -71,6 +71,28 @@ def run_scenario(source, out_dir=None, overrides: Optional[Mapping[str, object]]
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
+    # forked before anything is opened or loaded: it holds nothing of the run's
+    worker = _plot_worker(scenario) if (analysis and plots and out is not None) else None
+    try:
+        return _run(scenario, out, keep, write_csv, progress, factory, analysis, plots, worker)
+    finally:
+        if worker is not None:
+            worker.close()  # unused (the run failed or stopped): reaped here
+
+
+def _plot_worker(scenario):
+    """A forked process that imports matplotlib while the run steps (analysis/plotworker.py), or None."""
+    from .analysis import module_of
+    from .analysis.plotworker import start
+
+    try:
+        name = module_of(scenario)
+    except CosimError:
+        return None
+    return start([name])
+
+
+def _run(scenario, out, keep, write_csv, progress, factory, analysis, plots, worker) -> Result:
     rec = Recorder(["{}.{}".format(*s) for s in scenario.record],
                    out / "results.csv" if (out is not None and write_csv) else None, keep=keep)
     summary = {
@@ -151,7 +173,8 @@ def run_scenario(source, out_dir=None, overrides: Optional[Mapping[str, object]]
     if error is None and not stop_requested and analysis and len(result.time):
         try:
             summary["analysis"], summary["plots"] = __import__(
-                "orchestrator.analysis", fromlist=["analyze"]).analyze(result, scenario, out, plots and out is not None)
+                "orchestrator.analysis", fromlist=["analyze"]).analyze(result, scenario, out, plots and out is not None,
+                                                                  worker=worker)
             if scenario.analysis.get("animate") and plots and out is not None and rec.path is not None:
                 summary["animation"] = _animation(out)
         except Exception as exc:  # the run itself succeeded: say so, keep the data

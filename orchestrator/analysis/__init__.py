@@ -23,15 +23,24 @@ KINDS = {
 }
 
 
-def analyze(result, scenario, out_dir, plots: bool = True):
+def module_of(scenario) -> str:
+    """The analysis module of the scenario's ``[analysis] kind``."""
     kind = scenario.analysis.get("kind", "timeseries")
     if kind not in KINDS:
         from ..errors import ScenarioError
 
         raise ScenarioError(f"[analysis] kind = {kind!r} is not one of {', '.join(KINDS)}", scenario.path)
-    mod = importlib.import_module(KINDS[kind])
+    return KINDS[kind]
+
+
+def analyze(result, scenario, out_dir, plots: bool = True, worker=None):
+    """(summary, plot files); ``worker`` (``plotworker.start()``) draws the plots if given."""
+    name = module_of(scenario)
+    mod = importlib.import_module(name)
     summary = mod.summarize(result, scenario)
     files = []
     if plots and out_dir is not None:
-        files = [str(p) for p in mod.plot(result, scenario, Path(out_dir), summary=summary)]
+        from .plotworker import call
+
+        files = [str(p) for p in call(worker, name, "plot", result, scenario, Path(out_dir), summary=summary)]
     return summary, files

@@ -1,0 +1,259 @@
+"""Plots drawn by a forked process, so that matplotlib's start-up is off the critical path.
+
+Importing ``matplotlib.pyplot`` takes about 0.4 s, and a process's first figure also loads its
+fonts, the mathtext parser and the PNG writer; none of that needs the results.  ``start()``
+forks a worker at the beginning of a run or a sweep (before any FMU is loaded) that does all of
+it on another CPU while the simulation runs, then waits on a pipe.  ``call(worker, module,
+function, *args)`` sends the arguments (the recorded arrays, the scenario, the summary) through
+the pipe and returns what ``module.function(*args)`` returned in the worker: the same function
+on the same values, the same PNG files byte for byte (tests/test_plotworker.py).
+
+The worker only makes the plots earlier, never different or missing: whenever it cannot give
+the function's result (no ``os.fork`` on this platform, a single CPU, other threads running in
+this process (a fork copies their locks), the worker died, its reply cannot be read, or the
+function raised there), the function runs in this process instead, as it did before the
+worker existed, with its errors and tracebacks.  ``WORM_PLOT_WORKER=0`` turns the worker off.
+
+The worker ignores SIGINT (Ctrl-C reaches the whole process group; the parent decides), resets
+SIGTERM to its default, asks the kernel to SIGTERM it when the parent dies, and exits when its
+pipe closes (the parent died, or no plot is wanted after all).  The parent reaps it in every
+case (``close``): no zombie, no orphan.  Its pipe ends are closed in any process forked later
+(a sweep's workers), so that only the parent holds them.
+"""
+from __future__ import annotations
+
+import atexit
+import importlib
+import io
+import os
+import pickle
+import signal
+import sys
+import threading
+from typing import List, Optional, Sequence
+
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+_LIVE: List["PlotWorker"] = []  # the workers this process started and has not closed
+
+
+def unavailable() -> str:
+    """'' when a plot worker can be started here, else why not."""
+    if os.environ.get("WORM_PLOT_WORKER", "1").strip().lower() in ("0", "no", "off", "false"):
+        return "WORM_PLOT_WORKER=0"
+    if not (hasattr(os, "fork") and sys.platform.startswith("linux")):
+        return "no fork on this platform"
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    if cpus < 2:
+        return "one CPU"
+    if threading.current_thread() is not threading.main_thread() or threading.active_count() > 1:
+        return "other threads are running"
+    return ""
+
+
+def start(modules: Sequence[str] = ()) -> Optional["PlotWorker"]:
+    """A worker that has imported pyplot and ``modules`` by the time it is called; None if
+    ``unavailable()`` (the caller then plots in its own process)."""
+    if unavailable():
+        return None
+    try:
+        return PlotWorker(tuple(modules))
+    except OSError:  # no more processes or pipes: plot here
+        return None
+
+
+def call(worker: Optional["PlotWorker"], module: str, function: str, *args, **kwargs):
+    """``module.function(*args, **kwargs)``, in the worker if there is one that answers, else here."""
+    if worker is not None:
+        ok, value = worker.call(module, function, args, kwargs)
+        if ok:
+            return value
+    return getattr(importlib.import_module(module), function)(*args, **kwargs)
+
+
+def close(worker: Optional["PlotWorker"]) -> None:
+    if worker is not None:
+        worker.close()
+
+
+class PlotWorker:
+    """One forked process for one call; ``close()`` always reaps it (``call`` does so too)."""
+
+    def __init__(self, modules: tuple):
+        self.owner = os.getpid()
+        self.pid: Optional[int] = None
+        req_r, req_w = os.pipe()
+        try:
+            rep_r, rep_w = os.pipe()
+        except OSError:
+            os.close(req_r)
+            os.close(req_w)
+            raise
+        for f in (sys.stdout, sys.stderr):  # the child must not inherit (and later write) unflushed text
+            try:
+                f.flush()
+            except (AttributeError, OSError, ValueError):
+                pass
+        # a signal that reaches the child before it has reset its handlers would run this process's
+        # handlers (inherited through fork) there: block them over the fork
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        try:
+            pid = os.fork()
+        except OSError:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+            for fd in (req_r, req_w, rep_r, rep_w):
+                os.close(fd)
+            raise
+        if pid == 0:  # the worker: never returns
+            code = 1
+            try:
+                os.close(req_w)
+                os.close(rep_r)
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
+                signal.pthread_sigmask(signal.SIG_SETMASK, old)
+                code = _serve(req_r, rep_w, modules, self.owner)
+            except BaseException:
+                pass
+            finally:
+                for f in (sys.stdout, sys.stderr):
+                    try:
+                        f.flush()
+                    except BaseException:
+                        pass
+                os._exit(code)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        os.close(req_r)
+        os.close(rep_w)
+        self.pid, self._req, self._rep = pid, req_w, rep_r
+        _LIVE.append(self)
+
+    def call(self, module: str, function: str, args, kwargs):
+        """(True, the function's value) from the worker, or (False, None) if it did not give one.
+        The worker is closed afterwards either way."""
+        if self.pid is None or os.getpid() != self.owner:
+            return False, None
+        try:
+            payload = pickle.dumps((module, function, args, kwargs), protocol=pickle.HIGHEST_PROTOCOL)
+            with os.fdopen(self._req, "wb", closefd=True) as fh:
+                self._req = None
+                fh.write(payload)
+            chunks = []
+            while True:
+                b = os.read(self._rep, 1 << 20)
+                if not b:
+                    break
+                chunks.append(b)
+            status, value = pickle.loads(b"".join(chunks))
+            return (True, value) if status == "ok" else (False, None)
+        except Exception:  # died, broken pipe, a reply cut short or unreadable: plot here
+            return False, None
+        finally:
+            self.close()
+
+    def _close_fds(self) -> None:
+        for name in ("_req", "_rep"):
+            fd = getattr(self, name, None)
+            setattr(self, name, None)
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+    def close(self) -> None:
+        """Close the pipe and reap the worker; one still running (never asked, or its answer is no
+        longer awaited: an interrupt) is killed first: it holds nothing of this process's."""
+        if os.getpid() != self.owner:
+            return
+        self._close_fds()
+        if self in _LIVE:
+            _LIVE.remove(self)
+        pid, self.pid = self.pid, None
+        if pid is None:
+            return
+        try:
+            if os.waitpid(pid, os.WNOHANG)[0] == 0:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+        except (ChildProcessError, ProcessLookupError, OSError):
+            pass
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def _serve(req_r: int, rep_w: int, modules: tuple, parent: int) -> int:
+    """The worker's life: warm up, wait for one request, answer it, exit."""
+    _die_with_parent()
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        return 0
+    try:
+        _warm(modules)
+    except Exception:  # the call itself will say what is wrong (here or, after the fallback, in the parent)
+        pass
+    with os.fdopen(req_r, "rb") as fh:
+        data = fh.read()
+    if not data:  # the parent closed the pipe: nothing to plot
+        return 0
+    try:
+        module, function, args, kwargs = pickle.loads(data)
+        reply = ("ok", getattr(importlib.import_module(module), function)(*args, **kwargs))
+        out = pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # the parent runs the function itself, and raises what it raises
+        out = pickle.dumps(("failed", None))
+    with os.fdopen(rep_w, "wb") as fh:
+        fh.write(out)
+    return 0
+
+
+def _warm(modules: tuple) -> None:
+    """What a process's first figure loads, loaded before the results arrive: pyplot, the Agg
+    backend, the default font, the mathtext parser, the PNG writer (one small figure, discarded)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for m in modules:
+        importlib.import_module(m)
+    fig, ax = plt.subplots(figsize=(1, 1))
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="$x_1$")
+    ax.set_title("warm-up")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(io.BytesIO(), format="png", dpi=20)
+    plt.close(fig)
+
+
+def _die_with_parent() -> None:
+    try:
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def _close_inherited() -> None:
+    """In a process forked from this one: the workers' pipe ends belong to the parent alone."""
+    for w in _LIVE:
+        w._close_fds()
+        w.pid = None
+    _LIVE.clear()
+
+
+def _close_all() -> None:
+    for w in list(_LIVE):
+        w.close()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_close_inherited)
+atexit.register(_close_all)
