@@ -41,6 +41,18 @@ def ensure_venv():
         subprocess.check_call(pip + ["--upgrade", "pip"])
         subprocess.check_call(pip + ["-e", f"{ROOT}[test]"])
         STAMP.write_text(want)
+    compile_sources()
+
+
+def compile_sources():
+    """Bytecode of the project's own modules (``__pycache__``), as a regular pip install writes it.
+
+    An editable install leaves it to Python, which writes it at the first import unless
+    PYTHONDONTWRITEBYTECODE is set; then every command would compile the modules from source again
+    (~60-80 ms of each ``worm-cosim`` start).  Up-to-date files are skipped, so this costs little."""
+    dirs = [str(ROOT / d) for d in ("orchestrator", "fmus") if (ROOT / d).is_dir()]
+    subprocess.call([str(BIN / "python"), "-m", "compileall", "-q"] + dirs,
+                    stdout=subprocess.DEVNULL)
 
 
 def main(argv):

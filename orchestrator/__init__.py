@@ -77,19 +77,26 @@ def run_scenario(source, out_dir=None, overrides: Optional[Mapping[str, object]]
         return _run(scenario, out, keep, write_csv, progress, factory, analysis, plots, worker)
     finally:
         if worker is not None:
-            worker.close()  # unused (the run failed or stopped): reaped here
+            from .analysis.plotworker import close
+
+            close(worker)  # unused (the run failed or stopped): reaped here
 
 
 def _plot_worker(scenario):
-    """A forked process that imports matplotlib while the run steps (analysis/plotworker.py), or None."""
-    from .analysis import module_of
-    from .analysis.plotworker import start
+    """Forked processes that import matplotlib while the run steps, one per figure
+    (analysis/plotworker.py), or None."""
+    import importlib
 
+    from .analysis import figures, module_of
+    from .analysis.plotworker import start, unavailable
+
+    if unavailable():
+        return None
     try:
         name = module_of(scenario)
     except CosimError:
         return None
-    return start([name])
+    return start([name], count=len(figures(importlib.import_module(name))))
 
 
 def _run(scenario, out, keep, write_csv, progress, factory, analysis, plots, worker) -> Result:

@@ -337,6 +337,19 @@ def run_sweep(source, out_dir, workers: Optional[int] = None, overrides=None, fm
 
     write_atomic(table, fill)
     workers = workers or os.cpu_count() or 1
+    # the plot's matplotlib start-up, forked off before the points run (analysis/plotworker.py)
+    from .analysis import plotworker
+
+    plotter = plotworker.start(["orchestrator.analysis.sweeps"]) if scenario.sweep.get("plot") else None
+    try:
+        return _run_points(scenario, out, table, keys, points, finals, done, todo, workers, overrides, fmu_dir,
+                           progress, scheduler, executor, batch, plotter)
+    finally:
+        plotworker.close(plotter)
+
+
+def _run_points(scenario, out, table, keys, points, finals, done, todo, workers, overrides, fmu_dir, progress,
+                scheduler, executor, batch, plotter) -> Path:
     bar = Progress(len(todo), f"sweep {scenario.name}", enabled=progress, delay=0.0 if progress else 2.0)
     t0 = time.perf_counter()
     src = str(scenario.path) if scenario.path else scenario.raw
@@ -428,7 +441,7 @@ def run_sweep(source, out_dir, workers: Optional[int] = None, overrides=None, fm
                "points_per_s": len(jobs) / wall if wall > 0 and jobs else None}
     plots = []
     try:
-        plots = plot_sweep(table, scenario, out)
+        plots = plot_sweep(table, scenario, out, plotter)
     except Exception as exc:  # keep the table whatever the plot does
         summary["plot_error"] = f"{type(exc).__name__}: {exc}"
     summary["plots"] = [str(p) for p in plots]
@@ -487,7 +500,8 @@ def sweep_analysis(table: Path, scenario) -> dict:
     return sweeps.summarize(read_table(table), scenario)
 
 
-def plot_sweep(table: Path, scenario, out: Path):
-    from .analysis import sweeps
+def plot_sweep(table: Path, scenario, out: Path, worker=None):
+    """The sweep's plot from its table; drawn by ``worker`` (``plotworker.start()``) if given."""
+    from .analysis.plotworker import draw
 
-    return sweeps.plot(read_table(table), scenario, out)
+    return draw(worker, "orchestrator.analysis.sweeps", ["plot"], read_table(table), scenario, out)[0]

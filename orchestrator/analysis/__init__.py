@@ -3,7 +3,10 @@
 Each kind is a module here with ``summarize(result, scenario) -> dict`` (added
 to ``summary.json`` under ``analysis``) and ``plot(result, scenario, out_dir,
 summary=None) -> list of paths`` (PNG files; ``summary`` is what ``summarize``
-returned, so that the plots do not compute it again).
+returned, so that the plots do not compute it again).  A module whose figures are
+independent may name one such function per figure in ``FIGURES`` (a run with more
+than two CPUs draws them in two forked workers at once, ``plotworker.py``); ``plot``
+still draws them all.
 
 A legend placed with ``loc="best"`` inside an axes is taken out of the layout
 (``legend.set_in_layout(False)``): it lies inside the axes, so ``tight_layout``
@@ -40,7 +43,13 @@ def analyze(result, scenario, out_dir, plots: bool = True, worker=None):
     summary = mod.summarize(result, scenario)
     files = []
     if plots and out_dir is not None:
-        from .plotworker import call
+        from .plotworker import draw
 
-        files = [str(p) for p in call(worker, name, "plot", result, scenario, Path(out_dir), summary=summary)]
+        drawn = draw(worker, name, figures(mod), result, scenario, Path(out_dir), summary=summary)
+        files = [str(p) for paths in drawn for p in paths]
     return summary, files
+
+
+def figures(mod) -> tuple:
+    """The module's plot functions, one per figure (``FIGURES``), or its ``plot``."""
+    return tuple(getattr(mod, "FIGURES", ("plot",)))

@@ -318,14 +318,29 @@ def summarize(result, scenario=None) -> Dict[str, object]:
 
 
 # ---------------------------------------------------------------- plots
+FIGURES = ("plot_pressures", "plot_displacement")  # independent: plotworker.draw may draw them in two processes
+
+
 def plot(result, scenario, out_dir, summary=None) -> List[Path]:
+    """Both figures: ``fig8_pressures.png`` and ``displacement.png``."""
+    s = summary if summary is not None else summarize(result, scenario)
+    return plot_pressures(result, scenario, out_dir, s) + plot_displacement(result, scenario, out_dir, s)
+
+
+def _pyplot(out_dir):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    return plt
+
+
+def plot_pressures(result, scenario, out_dir, summary=None) -> List[Path]:
+    """Fig. 8 look-alike: the three actuators' pressures over three strides (``[analysis] plot_window``)."""
+    plt = _pyplot(out_dir)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     t = np.asarray(result.time)
     period = (_param(scenario, "controller", "protrusion_time", PAPER["protrusion_time_s"])
               + _param(scenario, "controller", "stance_time", PAPER["stance_time_s"]))
@@ -334,7 +349,6 @@ def plot(result, scenario, out_dir, summary=None) -> List[Path]:
         lo = min(2 * period, max(0.0, t[-1] - 3 * period))
         window = (lo, min(t[-1], lo + 3 * period))
     sel = (t >= window[0]) & (t <= window[1])
-    files = []
     s = summary if summary is not None else summarize(result, scenario)
 
     # Fig. 8 look-alike: central (top), front (middle), rear (bottom)
@@ -369,9 +383,15 @@ def plot(result, scenario, out_dir, summary=None) -> List[Path]:
     p = out_dir / "fig8_pressures.png"
     fig.savefig(p, dpi=120)
     plt.close(fig)
-    files.append(p)
+    return [p]
 
-    # displacement over the run (Fig. 9)
+
+def plot_displacement(result, scenario, out_dir, summary=None) -> List[Path]:
+    """Fig. 9: the displacements over the whole run, against the paper's average speed."""
+    plt = _pyplot(out_dir)
+    out_dir = Path(out_dir)
+    t = np.asarray(result.time)
+    s = summary if summary is not None else summarize(result, scenario)
     fig, ax = plt.subplots(figsize=(7.5, 4))
     ax.plot(t, 100 * np.asarray(result["worm_dynamics.x1"]), lw=1, label="$x_1$ (rear, m1)")
     ax.plot(t, 100 * np.asarray(result["worm_dynamics.x2"]), lw=1, label="$x_2$ (front, m2)")
@@ -389,5 +409,4 @@ def plot(result, scenario, out_dir, summary=None) -> List[Path]:
     p = out_dir / "displacement.png"
     fig.savefig(p, dpi=120)
     plt.close(fig)
-    files.append(p)
-    return files
+    return [p]

@@ -1,24 +1,26 @@
-"""Plots drawn by a forked process, so that matplotlib's start-up is off the critical path.
+"""Plots drawn by forked processes, so that matplotlib's start-up is off the critical path.
 
 Importing ``matplotlib.pyplot`` takes about 0.4 s, and a process's first figure also loads its
 fonts, the mathtext parser and the PNG writer; none of that needs the results.  ``start()``
-forks a worker at the beginning of a run or a sweep (before any FMU is loaded) that does all of
-it on another CPU while the simulation runs, then waits on a pipe.  ``call(worker, module,
-function, *args)`` sends the arguments (the recorded arrays, the scenario, the summary) through
-the pipe and returns what ``module.function(*args)`` returned in the worker: the same function
-on the same values, the same PNG files byte for byte (tests/test_plotworker.py).
+forks workers at the beginning of a run or a sweep (before any FMU is loaded) that do all of it
+on the other CPUs while the simulation runs, then wait on a pipe.  ``draw(workers, module,
+functions, *args)`` sends the arguments (the recorded arrays, the scenario, the summary) through
+the pipes and returns ``[module.f(*args) for f in functions]``, the functions shared out among
+the workers (with more than two CPUs, an analysis with two figures draws them in two processes
+at once): the same
+functions on the same values, the same PNG files byte for byte (tests/test_plotworker.py).
 
-The worker only makes the plots earlier, never different or missing: whenever it cannot give
-the function's result (no ``os.fork`` on this platform, a single CPU, other threads running in
-this process (a fork copies their locks), the worker died, its reply cannot be read, or the
-function raised there), the function runs in this process instead, as it did before the
-worker existed, with its errors and tracebacks.  ``WORM_PLOT_WORKER=0`` turns the worker off.
+The workers only make the plots earlier, never different or missing: whenever a worker cannot
+give its functions' values (no ``os.fork`` on this platform, a single CPU, other threads running
+in this process (a fork copies their locks), the worker died, its reply cannot be read, or a
+function raised there), those functions run in this process instead, as they did before the
+workers existed, with their errors and tracebacks.  ``WORM_PLOT_WORKER=0`` turns the workers off.
 
-The worker ignores SIGINT (Ctrl-C reaches the whole process group; the parent decides), resets
+A worker ignores SIGINT (Ctrl-C reaches the whole process group; the parent decides), resets
 SIGTERM to its default, asks the kernel to SIGTERM it when the parent dies, and exits when its
-pipe closes (the parent died, or no plot is wanted after all).  The parent reaps it in every
-case (``close``): no zombie, no orphan.  Its pipe ends are closed in any process forked later
-(a sweep's workers), so that only the parent holds them.
+pipe closes (the parent died, or no plot is wanted after all).  The parent reaps every worker
+(``close``): no zombie, no orphan.  Their pipe ends are closed in any process forked later (a
+sweep's workers), so that only the parent holds them.
 """
 from __future__ import annotations
 
@@ -53,37 +55,68 @@ def unavailable() -> str:
     return ""
 
 
-def start(modules: Sequence[str] = ()) -> Optional["PlotWorker"]:
-    """A worker that has imported pyplot and ``modules`` by the time it is called; None if
+def start(modules: Sequence[str] = (), count: int = 1) -> Optional[List["PlotWorker"]]:
+    """Up to ``count`` workers that have imported pyplot and ``modules`` by the time they are asked,
+    leaving one CPU to the simulation (so one worker on two CPUs: on the shared 2-CPU machine of
+    bench/bench_startup.py a second one slowed the run's stepping more than it drew faster); None if
     ``unavailable()`` (the caller then plots in its own process)."""
     if unavailable():
         return None
     try:
-        return PlotWorker(tuple(modules))
-    except OSError:  # no more processes or pipes: plot here
-        return None
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    workers: List[PlotWorker] = []
+    for _ in range(max(1, min(int(count), cpus - 1))):
+        try:
+            workers.append(PlotWorker(tuple(modules)))
+        except OSError:  # no more processes or pipes: the others (or this process) plot
+            break
+    return workers or None
 
 
-def call(worker: Optional["PlotWorker"], module: str, function: str, *args, **kwargs):
-    """``module.function(*args, **kwargs)``, in the worker if there is one that answers, else here."""
-    if worker is not None:
-        ok, value = worker.call(module, function, args, kwargs)
-        if ok:
-            return value
-    return getattr(importlib.import_module(module), function)(*args, **kwargs)
+def draw(workers: Optional[List["PlotWorker"]], module: str, functions: Sequence[str], *args, **kwargs) -> list:
+    """``[module.f(*args, **kwargs) for f in functions]``: function i drawn by worker i mod n (all
+    of them asked before any answer is awaited), or here for those a worker does not answer."""
+    functions = list(functions)
+    workers = list(workers or [])[:len(functions)]
+    for w in (workers or [])[len(functions):]:
+        w.close()
+    shares = [functions[k::len(workers)] for k in range(len(workers))]
+    values = {}
+    try:
+        try:
+            blob = pickle.dumps((args, kwargs), protocol=pickle.HIGHEST_PROTOCOL) if workers else b""
+        except Exception:  # cannot be sent: plot here
+            blob, workers = b"", []
+        asked = [w for w, share in zip(workers, shares) if w.send(module, share, blob)]
+        for w in asked:
+            got = w.receive()
+            if got is not None:
+                values.update(got)
+    finally:
+        for w in workers:
+            w.close()
+    fns = {}
+    for f in functions:
+        if f not in values:
+            fns.setdefault(f, getattr(importlib.import_module(module), f))
+            values[f] = fns[f](*args, **kwargs)
+    return [values[f] for f in functions]
 
 
-def close(worker: Optional["PlotWorker"]) -> None:
-    if worker is not None:
-        worker.close()
+def close(workers: Optional[List["PlotWorker"]]) -> None:
+    for w in workers or []:
+        w.close()
 
 
 class PlotWorker:
-    """One forked process for one call; ``close()`` always reaps it (``call`` does so too)."""
+    """One forked process for one request (``send``, then ``receive``); ``close()`` always reaps it."""
 
     def __init__(self, modules: tuple):
         self.owner = os.getpid()
         self.pid: Optional[int] = None
+        self.functions: List[str] = []
         req_r, req_w = os.pipe()
         try:
             rep_r, rep_w = os.pipe()
@@ -130,26 +163,36 @@ class PlotWorker:
         self.pid, self._req, self._rep = pid, req_w, rep_r
         _LIVE.append(self)
 
-    def call(self, module: str, function: str, args, kwargs):
-        """(True, the function's value) from the worker, or (False, None) if it did not give one.
-        The worker is closed afterwards either way."""
-        if self.pid is None or os.getpid() != self.owner:
-            return False, None
+    def send(self, module: str, functions: List[str], blob: bytes) -> bool:
+        """Ask for ``module.f(*args, **kwargs)`` for each f in ``functions`` (``blob``: the pickled
+        ``(args, kwargs)``); False if it cannot be asked (then reaped)."""
+        if self.pid is None or self._req is None or os.getpid() != self.owner:
+            return False
+        self.functions = list(functions)
         try:
-            payload = pickle.dumps((module, function, args, kwargs), protocol=pickle.HIGHEST_PROTOCOL)
-            with os.fdopen(self._req, "wb", closefd=True) as fh:
-                self._req = None
-                fh.write(payload)
+            fh = os.fdopen(self._req, "wb", closefd=True)
+            self._req = None
+            with fh:
+                fh.write(pickle.dumps((module, self.functions)))
+                fh.write(blob)
+            return True
+        except Exception:  # died (broken pipe): plot here
+            self.close()
+            return False
+
+    def receive(self) -> Optional[dict]:
+        """{function: value} from the worker, or None if it did not give them (then reaped)."""
+        try:
             chunks = []
             while True:
                 b = os.read(self._rep, 1 << 20)
                 if not b:
                     break
                 chunks.append(b)
-            status, value = pickle.loads(b"".join(chunks))
-            return (True, value) if status == "ok" else (False, None)
-        except Exception:  # died, broken pipe, a reply cut short or unreadable: plot here
-            return False, None
+            status, values = pickle.loads(b"".join(chunks))
+            return dict(zip(self.functions, values)) if status == "ok" else None
+        except Exception:  # died, a reply cut short or unreadable: plot here
+            return None
         finally:
             self.close()
 
@@ -202,8 +245,11 @@ def _serve(req_r: int, rep_w: int, modules: tuple, parent: int) -> int:
     if not data:  # the parent closed the pipe: nothing to plot
         return 0
     try:
-        module, function, args, kwargs = pickle.loads(data)
-        reply = ("ok", getattr(importlib.import_module(module), function)(*args, **kwargs))
+        fh = io.BytesIO(data)
+        module, functions = pickle.load(fh)
+        args, kwargs = pickle.load(fh)
+        mod = importlib.import_module(module)
+        reply = ("ok", [getattr(mod, f)(*args, **kwargs) for f in functions])
         out = pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL)
     except Exception:  # the parent runs the function itself, and raises what it raises
         out = pickle.dumps(("failed", None))

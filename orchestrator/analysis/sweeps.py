@@ -52,15 +52,15 @@ def summarize(rows, scenario) -> dict:
 
 
 def plot(rows, scenario, out_dir: Path):
+    spec = scenario.sweep.get("plot", {})
+    rows = _ok(rows)
+    if not rows or not spec:
+        return []
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    spec = scenario.sweep.get("plot", {})
-    rows = _ok(rows)
-    if not rows or not spec:
-        return []
     # labels and titles may say {stop_time:g}: a shortened run is labelled as such
     fmt = {"stop_time": scenario.stop_time - scenario.start_time}
     labels = {k: str(v).format(**fmt) for k, v in spec.get("labels", {}).items()}

@@ -9,13 +9,13 @@ def summarize(result, scenario) -> dict:
 
 
 def plot(result, scenario, out_dir: Path, summary=None):
+    if not len(result.time):
+        return []
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    if not len(result.time):
-        return []
     comps = {}
     for c in result.columns[1:]:
         comps.setdefault(c.split(".", 1)[0], []).append(c)
