@@ -166,7 +166,7 @@ def test_the_worker_exits_when_its_parent_dies(tmp_path):
         pytest.skip(plotworker.unavailable())
     code = ("import os, sys\n"
             "from orchestrator.analysis import plotworker\n"
-            "w = plotworker.start()\n"
+            "w = plotworker.start()[0]\n"
             "print(w.pid, flush=True)\n"
             "os.kill(os.getpid(), 9)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
