@@ -78,14 +78,15 @@ def file_key(path: Path) -> Optional[tuple]:
 _CACHE: Dict[tuple, ModelInfo] = {}  # file_key -> info: a sweep or a fit loads a scenario per point
 
 
-def read_model_info(path) -> ModelInfo:
+def read_model_info(path, key: Optional[tuple] = None) -> ModelInfo:
     """Read an FMU's modelDescription.xml (raises ValueError naming the file when it is not an FMU).
 
     Read once per file content (``file_key``): a sweep or a fit loads a scenario per point.  Each
-    call returns its own ``ModelInfo`` (the variables themselves are immutable).
+    call returns its own ``ModelInfo`` (the variables themselves are immutable).  ``key``: the
+    file's ``file_key``, if the caller has just read it.
     """
     path = Path(path)
-    key = file_key(path)
+    key = key or file_key(path)
     info = _CACHE.get(key) if key else None
     if info is None:
         info = _read_model_info(path)

@@ -66,13 +66,17 @@ RECORD_KEYS = ("signals", "interval")
 
 def _merge(base: dict, child: dict) -> dict:
     """Deep merge for ``extends``: tables merge key by key, everything else is replaced."""
-    out = copy.deepcopy(base)
+    return _merge_into(copy.deepcopy(base), copy.deepcopy(child))
+
+
+def _merge_into(base: dict, child: dict) -> dict:
+    """``_merge`` of two tables this caller owns (fresh copies, sharing nothing): ``base`` is updated."""
     for k, v in child.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
+        if isinstance(v, dict) and isinstance(base.get(k), dict):
+            _merge_into(base[k], v)
         else:
-            out[k] = copy.deepcopy(v)
-    return out
+            base[k] = v
+    return base
 
 
 def _read_text(path: Path) -> str:
@@ -129,7 +133,7 @@ def _read_toml(path: Path, seen=()) -> Tuple[dict, str]:
         if isinstance(child.get("analysis"), dict) and isinstance(base.get("analysis"), dict) and \
                 child["analysis"].get("kind", "timeseries") != base["analysis"].get("kind", "timeseries"):
             base = {k: v for k, v in base.items() if k != "analysis"}
-        raw = _merge(base, child)
+        raw = _merge_into(base, child)  # both fresh copies (_parse_toml)
     return raw, text
 
 
@@ -261,7 +265,11 @@ def parse_value(text: str):
 
 def apply_overrides(raw: dict, overrides: Mapping[str, object]) -> dict:
     """Apply ``component.parameter = value`` (or ``simulation.key = value``) overrides to raw TOML data."""
-    raw = copy.deepcopy(raw)
+    return _apply_overrides_into(copy.deepcopy(raw), overrides)
+
+
+def _apply_overrides_into(raw: dict, overrides: Mapping[str, object]) -> dict:
+    """``apply_overrides`` on raw data this caller owns: ``raw`` is updated."""
     for key, value in overrides.items():
         if "." not in key:
             raise ScenarioError(f"override {key!r} must be COMPONENT.NAME=VALUE or simulation.KEY=VALUE")
@@ -308,7 +316,7 @@ def _resolve_fmu(value, base: Path, dirs: List[Path], path, line, comp) -> Path:
 _ZIP_NAMES: Dict[tuple, List[str]] = {}  # file_key(FMU) -> the names in its archive
 
 
-def _check_binary(info: ModelInfo, comp, path, line) -> None:
+def _check_binary(info: ModelInfo, comp, path, line, key=None) -> None:
     """The FMU holds a binary for this platform under its modelIdentifier (else fmpy fails obscurely later)."""
     import platform
     import sys
@@ -317,7 +325,7 @@ def _check_binary(info: ModelInfo, comp, path, line) -> None:
     if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
         return
     want = f"binaries/linux64/{info.model_identifier}.so"
-    key = file_key(info.path)
+    key = key or file_key(info.path)
     names = _ZIP_NAMES.get(key) if key else None
     if names is None:
         try:
@@ -364,7 +372,7 @@ def load_scenario(source, overrides: Optional[Mapping[str, object]] = None,
     lines = _Lines(text)
     from_cli = dict(overrides or {})
     if overrides:
-        raw = apply_overrides(raw, overrides)
+        raw = _apply_overrides_into(raw, overrides)  # raw is this call's own copy
     dirs = fmu_dirs(fmu_dir)
 
     def where(table, key):
@@ -437,11 +445,12 @@ def load_scenario(source, overrides: Optional[Mapping[str, object]] = None,
                 raise ScenarioError(f"component {name!r}: unknown key {key!r}{_close(key, COMPONENT_KEYS)}",
                                     path, lines.find(table, key))
         fmu = _resolve_fmu(spec["fmu"], base, dirs, path, lines.find(table, "fmu") or cline, name)
+        key = file_key(fmu)  # read once for both
         try:
-            info = read_model_info(fmu)
+            info = read_model_info(fmu, key=key)
         except ValueError as exc:
             raise ScenarioError(f"component {name!r}: {exc}", path, cline) from None
-        _check_binary(info, name, path, lines.find(table, "fmu") or cline)
+        _check_binary(info, name, path, lines.find(table, "fmu") or cline, key=key)
         if not isinstance(spec.get("parameters", {}), dict):
             raise ScenarioError(f"component {name!r}: parameters must be a table "
                                 f"([components.{name}.parameters])", path, lines.find(table, "parameters") or cline)
