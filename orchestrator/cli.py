@@ -381,7 +381,10 @@ def make_parser():
 
     r = sub.add_parser("run", help="run one scenario", formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog="example: worm-cosim run scenarios/fig4a.toml --out results/fig4a "
-                              "--set worm_dynamics.friction_model=coulomb")
+                              "--set worm_dynamics.friction_model=coulomb\n\n"
+                              "The plots are drawn by a forked process that imports matplotlib while the run "
+                              "steps (Linux, 2+ CPUs;\nthe same files byte for byte; WORM_PLOT_WORKER=0 draws "
+                              "them in this process).")
     r.add_argument("scenario")
     r.add_argument("--out", required=True, help="folder for results.csv, summary.json and plots")
     r.add_argument("--set", action="append", metavar="COMPONENT.NAME=VALUE",

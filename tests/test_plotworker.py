@@ -176,3 +176,13 @@ def test_the_worker_exits_when_its_parent_dies(tmp_path):
     while time.time() < deadline and Path(f"/proc/{pid}").exists():
         time.sleep(0.05)
     assert not Path(f"/proc/{pid}").exists(), "the worker outlived its parent"
+
+
+def test_two_workers_draw_one_figure_each(fmu_dir, tmp_path, monkeypatch, used):
+    """With more than two CPUs, the experiment's two figures are drawn by two workers at once."""
+    here = _run(fmu_dir, tmp_path / "here", "experiment", False, monkeypatch)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2})
+    before = _children()
+    assert _run(fmu_dir, tmp_path / "two", "experiment", True, monkeypatch) == here
+    assert used == [True, True]
+    assert _children() <= before

@@ -77,31 +77,26 @@ def start(modules: Sequence[str] = (), count: int = 1) -> Optional[List["PlotWor
 
 def draw(workers: Optional[List["PlotWorker"]], module: str, functions: Sequence[str], *args, **kwargs) -> list:
     """``[module.f(*args, **kwargs) for f in functions]``: function i drawn by worker i mod n (all
-    of them asked before any answer is awaited), or here for those a worker does not answer."""
-    functions = list(functions)
-    workers = list(workers or [])[:len(functions)]
-    for w in (workers or [])[len(functions):]:
-        w.close()
-    shares = [functions[k::len(workers)] for k in range(len(workers))]
+    of them asked before any answer is awaited), or here for those a worker does not answer.
+    The workers are closed (reaped) on return."""
+    functions, workers = list(functions), list(workers or [])
     values = {}
     try:
+        use = workers[:len(functions)]
         try:
-            blob = pickle.dumps((args, kwargs), protocol=pickle.HIGHEST_PROTOCOL) if workers else b""
+            blob = pickle.dumps((args, kwargs), protocol=pickle.HIGHEST_PROTOCOL) if use else b""
         except Exception:  # cannot be sent: plot here
-            blob, workers = b"", []
-        asked = [w for w, share in zip(workers, shares) if w.send(module, share, blob)]
+            use = []
+        asked = [w for k, w in enumerate(use) if w.send(module, functions[k::len(use)], blob)]
         for w in asked:
             got = w.receive()
             if got is not None:
                 values.update(got)
     finally:
-        for w in workers:
-            w.close()
-    fns = {}
+        close(workers)
     for f in functions:
         if f not in values:
-            fns.setdefault(f, getattr(importlib.import_module(module), f))
-            values[f] = fns[f](*args, **kwargs)
+            values[f] = getattr(importlib.import_module(module), f)(*args, **kwargs)
     return [values[f] for f in functions]
 
 
