@@ -8,7 +8,7 @@ CSV of every variable.  Also timed: the run with ``--in-process`` (the FMUs' Pyt
 directly, bit-identical) and the import of the CLI alone (``python -c 'import orchestrator.cli'``).
 Target: run / ecos at most 0.7.
 
-Breakdown printed below the table: for ``worm-cosim run`` (its best run) the stepping loop as its
+Breakdown printed below the table: for ``worm-cosim run`` (its best run; and the baseline's) the stepping loop as its
 ``summary.json`` reports it (``wall_time_s``, per step) and the rest of the process (start-up,
 imports, loading the FMUs, the CSV, the analysis and its two figures); for ecos, the same program
 run for 10 steps (about its fixed cost: start-up, loading, instantiation) and the rest per step.
@@ -98,6 +98,9 @@ def main():
 
         i_best = walls["worm-cosim run"].index(best["worm-cosim run"])
         loop = json.loads((td / f"run{i_best}" / "summary.json").read_text())["wall_time_s"]
+        if args.baseline:
+            b_best = walls["baseline: run"].index(best["baseline: run"])
+            b_loop = json.loads((td / f"b{b_best}" / "summary.json").read_text())["wall_time_s"]
     n = sc.n_steps
     print(f"{sc.name}, {args.stop_time:g} s at {1 / sc.step_size:g} Hz ({n} steps), whole processes, "
           f"best of {args.repeat}, interleaved:")
@@ -109,6 +112,9 @@ def main():
           f"{run - loop:.2f} s")
     print(f"  ecos simulate: 10-step process {e1:.2f} s, the rest {e - e1:.2f} s ({1e6 * (e - e1) / (n - 10):.0f} us/step)")
     if args.baseline:
+        b_run = best["baseline: run"]
+        print(f"  baseline: run: stepping loop {b_loop:.2f} s ({1e6 * b_loop / n:.0f} us/step), the rest of the process "
+              f"{b_run - b_loop:.2f} s")
         print(f"  run, this checkout / baseline: {best['worm-cosim run'] / best['baseline: run']:.2f}; --in-process: "
               f"{best['worm-cosim run --in-process'] / best['baseline: run --in-process']:.2f}")
     print(f"  target: worm-cosim run at most 0.70 x ecos")
