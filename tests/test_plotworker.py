@@ -43,7 +43,9 @@ def _children() -> set:
 
 @pytest.fixture
 def used(monkeypatch):
-    """Records, per worker asked, whether it answered (True) or its share was drawn here (False)."""
+    """Records, per worker asked, whether it answered (True) or its share was drawn here (False).
+    Workers forced on (WORM_PLOT_WORKER=1): by default only a process's first plots get one."""
+    monkeypatch.setenv("WORM_PLOT_WORKER", "1")
     if plotworker.unavailable():
         pytest.skip(f"no plot worker here: {plotworker.unavailable()}")
     calls = []
@@ -161,7 +163,8 @@ def test_a_failed_run_keeps_its_rows_and_leaves_no_process(fmu_dir, tmp_path, mo
     assert _children() <= before
 
 
-def test_the_worker_exits_when_its_parent_dies(tmp_path):
+def test_the_worker_exits_when_its_parent_dies(tmp_path, monkeypatch):
+    monkeypatch.setenv("WORM_PLOT_WORKER", "1")
     if plotworker.unavailable():
         pytest.skip(plotworker.unavailable())
     code = ("import os, sys\n"
@@ -186,3 +189,32 @@ def test_two_workers_draw_one_figure_each(fmu_dir, tmp_path, monkeypatch, used):
     assert _run(fmu_dir, tmp_path / "two", "experiment", True, monkeypatch) == here
     assert used == [True, True]
     assert _children() <= before
+
+
+def test_only_a_process_first_plotting_run_forks_a_worker(fmu_dir, tmp_path, monkeypatch):
+    """The default (WORM_PLOT_WORKER unset): a worker for a process's first plots only; its later
+    runs plot in-process, warm, and write the same files."""
+    monkeypatch.setenv("WORM_PLOT_WORKER", "1")  # here: whether this machine can fork one at all
+    if plotworker.unavailable():
+        pytest.skip(plotworker.unavailable())
+    code = f"""
+import json
+from orchestrator import run_scenario
+from orchestrator.analysis import plotworker
+started, real = [], plotworker.PlotWorker.__init__
+def spy(self, modules):
+    started.append(1)  # in this process: the forked worker never returns from __init__
+    real(self, modules)
+plotworker.PlotWorker.__init__ = spy
+counts = []
+for i in range(3):
+    run_scenario({str(SCENARIOS / "smoke.toml")!r}, {str(tmp_path)!r} + f"/r{{i}}", fmu_dir={str(fmu_dir)!r})
+    counts.append(len(started))
+print(json.dumps(counts))
+"""
+    env = {k: v for k, v in os.environ.items() if k != "WORM_PLOT_WORKER"}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == [1, 1, 1]
+    first = (tmp_path / "r0" / "signals.png").read_bytes()
+    assert (tmp_path / "r1" / "signals.png").read_bytes() == first == (tmp_path / "r2" / "signals.png").read_bytes()

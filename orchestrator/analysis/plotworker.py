@@ -14,7 +14,14 @@ The workers only make the plots earlier, never different or missing: whenever a 
 give its functions' values (no ``os.fork`` on this platform, a single CPU, other threads running
 in this process (a fork copies their locks), the worker died, its reply cannot be read, or a
 function raised there), those functions run in this process instead, as they did before the
-workers existed, with their errors and tracebacks.  ``WORM_PLOT_WORKER=0`` turns the workers off.
+workers existed, with their errors and tracebacks.
+
+Only a process's first plotting run gets workers (``worm-cosim run`` and ``sweep`` have one): a
+worker starts matplotlib from nothing, which pays only while it overlaps a run, whereas a process
+that runs scenario after scenario (the paper job, a test session, a script) imports matplotlib once
+and then plots warm.  So after the first, and once matplotlib is imported here, plots are drawn
+in-process.  ``WORM_PLOT_WORKER=0`` turns the workers off, ``WORM_PLOT_WORKER=1`` starts them for
+every run.
 
 A worker ignores SIGINT (Ctrl-C reaches the whole process group; the parent decides), resets
 SIGTERM to its default, asks the kernel to SIGTERM it when the parent dies, and exits when its
@@ -36,12 +43,19 @@ from typing import List, Optional, Sequence
 
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 _LIVE: List["PlotWorker"] = []  # the workers this process started and has not closed
+_spent = False  # this process has started workers once: its later plots are drawn in-process
 
 
 def unavailable() -> str:
     """'' when a plot worker can be started here, else why not."""
-    if os.environ.get("WORM_PLOT_WORKER", "1").strip().lower() in ("0", "no", "off", "false"):
+    setting = os.environ.get("WORM_PLOT_WORKER", "").strip().lower()
+    if setting in ("0", "no", "off", "false"):
         return "WORM_PLOT_WORKER=0"
+    if setting not in ("1", "yes", "on", "true"):  # the default: a process's first plots only
+        if _spent:
+            return "this process has plotted before (it plots in-process from then on)"
+        if "matplotlib.pyplot" in sys.modules:
+            return "matplotlib is imported here already"
     if not (hasattr(os, "fork") and sys.platform.startswith("linux")):
         return "no fork on this platform"
     try:
@@ -66,6 +80,8 @@ def start(modules: Sequence[str] = (), count: int = 1) -> Optional[List["PlotWor
         cpus = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         cpus = os.cpu_count() or 1
+    global _spent
+    _spent = True
     workers: List[PlotWorker] = []
     for _ in range(max(1, min(int(count), cpus - 1))):
         try:
