@@ -111,16 +111,20 @@ def _functions(lib) -> Dict[Callable, Callable]:
         except TypeError:  # a read-only array (e.g. a broadcast view): a writable copy
             return byref(from_buffer(a.copy()))
 
+    def over(call, v):
+        """``call(x, out, n)`` on ``v`` as a float64 C-contiguous array: the new array ``out``."""
+        a = asarray(v, dtype=float, order="C")
+        out = empty(a.shape)
+        if a.size:
+            call(_in(a), byref(from_buffer(out)), c_size_t(a.size))
+        return out
+
     def unary(name):
         cfn = getattr(lib, name)
         cfn.restype = None
 
         def fn(x):
-            a = asarray(x, dtype=float, order="C")
-            out = empty(a.shape)
-            if a.size:
-                cfn(_in(a), byref(from_buffer(out)), c_size_t(a.size))
-            return out
+            return over(cfn, x)
 
         fn.__name__ = name
         return fn
@@ -131,17 +135,9 @@ def _functions(lib) -> Dict[Callable, Callable]:
     def power(x, y):
         """``pow`` elementwise: ``x`` and ``y`` floats or arrays (broadcast)."""
         if type(y) in (float, int, bool):
-            a = asarray(x, dtype=float, order="C")
-            out = empty(a.shape)
-            if a.size:
-                pow_as(_in(a), c_double(y), byref(from_buffer(out)), c_size_t(a.size))
-            return out
+            return over(lambda a, out, n: pow_as(a, c_double(y), out, n), x)
         if type(x) in (float, int, bool):
-            b = asarray(y, dtype=float, order="C")
-            out = empty(b.shape)
-            if b.size:
-                pow_sa(c_double(x), _in(b), byref(from_buffer(out)), c_size_t(b.size))
-            return out
+            return over(lambda b, out, n: pow_sa(c_double(x), b, out, n), y)
         a, b = asarray(x, dtype=float, order="C"), asarray(y, dtype=float, order="C")
         if a.shape != b.shape:  # read-only broadcast views, copied contiguous
             shape = broadcast_shapes(a.shape, b.shape)
