@@ -275,10 +275,13 @@ def run_fit(source, data_path, out_dir, params: Sequence[FitParam] = (), overrid
     runs = {"n": 0}
     t0 = time.perf_counter()
 
-    def simulate(theta) -> np.ndarray:
-        if runs["n"] >= budget:
-            raise _Budget()
-        runs["n"] += 1
+    def simulate(theta, search: bool = True) -> np.ndarray:
+        """The model's columns at the data's times; ``search``: a run of the search (counted
+        against the budget), else the one run that draws the residual plots."""
+        if search:
+            if runs["n"] >= budget:
+                raise _Budget()
+            runs["n"] += 1
         ov = dict(ov_base)
         ov.update({p.name: float(v) for p, v in zip(params, theta)})
         sc = load_scenario(source, ov, fmu_dir)
@@ -295,10 +298,12 @@ def run_fit(source, data_path, out_dir, params: Sequence[FitParam] = (), overrid
     x0 = [p.start if p.start is not None else 0.5 * (p.lo + p.hi) for p in params]
     fixed = set(scale_cfg)
     passes = []
+    sol, sol_scales, out_of_runs = None, scales, False
     try:
         for _ in range(REWEIGHT_PASSES):
             sol = solve(residual, [p.lo for p in params], [p.hi for p in params], x0, groups,
                         max_nfev=max(2, (budget - runs["n"]) // (n + 1)))
+            sol_scales = scales
             # reweight: each column's scale becomes the rms of its residuals (unless given), so the fit's
             # weights are the ones the intervals assume; stop when they no longer move
             r_now = sol["residuals"].reshape(len(cols), len(t_data)) * scales[:, None]
@@ -308,14 +313,22 @@ def run_fit(source, data_path, out_dir, params: Sequence[FitParam] = (), overrid
             passes.append({"scales": [float(v) for v in scales], "estimate": [float(v) for v in sol["x"]]})
             moved = float(np.max(np.abs(np.log(new / scales))))
             x0 = sol["x"]
-            if moved < 0.1:
+            if moved < 0.1 or sol["status"] == 0:  # settled, or out of evaluations
                 break
             scales = new
-    except _Budget:
-        raise CosimError(f"fit: the budget of {budget} runs ran out before least squares converged; raise "
-                         f"--max-runs") from None
+    except _Budget:  # within a later pass: the last whole pass is what there is
+        if sol is None:
+            raise CosimError(f"fit: the budget of {budget} runs ran out before least squares made one pass; "
+                             f"raise --max-runs") from None
+        out_of_runs = True
+    scales = sol_scales  # the weights of the pass whose residuals these are
     wall = time.perf_counter() - t0
-    best = simulate(sol["x"]) if runs["n"] < budget else None
+    note = ""
+    if out_of_runs or sol["status"] == 0:  # least squares stopped at max_nfev (the run budget), not converged
+        status = "not converged"
+        note = (f"least squares stopped at its evaluation limit: the budget of {budget} runs (--max-runs) ran "
+                f"out before it converged; the estimates and intervals are its last iterate's, not an optimum")
+    best = simulate(sol["x"], search=False)  # for the plots, whatever the budget
     r = sol["residuals"].reshape(len(cols), len(t_data))
     estimates = {}
     for i, p in enumerate(params):
@@ -330,7 +343,7 @@ def run_fit(source, data_path, out_dir, params: Sequence[FitParam] = (), overrid
         per_col[c] = {"scale": float(scales[j]), "rmse": float(np.sqrt(np.mean(rc ** 2))),
                       "residual_lag1_autocorrelation": lag1}
     summary = {
-        "scenario": base.name, "data": str(data_path), "status": status, "columns": cols,
+        "scenario": base.name, "data": str(data_path), "status": status, "note": note, "columns": cols,
         "samples": int(len(t_data)), "time_span_s": [float(t_data[0]), float(t_data[-1])],
         "estimates": estimates, "per_column": per_col, "dof": int(sol["dof"]),
         "rms_scaled_residual": float(np.sqrt(np.mean(sol["residuals"] ** 2))),

@@ -101,6 +101,23 @@ def test_fit_recovers_known_parameters_within_their_intervals(fmu_dir, model_dat
     assert (tmp_path / "f" / "residuals.png").stat().st_size > 1000
 
 
+def test_a_fit_stopped_by_its_run_budget_says_so_and_still_plots(fmu_dir, model_data, tmp_path, capsys):
+    """--max-runs too small for least squares to converge: not "completed", exit 1 with the reason, and
+    the estimates so far and the residual plots are still written."""
+    rc = main(["fit", str(SCENARIOS / "paper_experiment.toml"), str(model_data), "--out", str(tmp_path / "f"),
+               "--fmu-dir", str(fmu_dir), "--param", "worm_dynamics.k=300:700",
+               "--param", "pneumatics.contact_time_constant=0.05:0.5", "--max-runs", "6"]
+              + [a for k, v in BASE.items() if k != "simulation.execution" for a in ("--set", f"{k}={v}")]
+              + ["--in-process"])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "fit: not converged: least squares stopped at its evaluation limit: the budget of 6 runs" in err
+    s = json.loads((tmp_path / "f" / "fit.json").read_text())
+    assert s["status"] == "not converged" and s["least_squares"]["status"] == 0 and s["runs"] <= 6
+    assert set(s["estimates"]) == set(TRUE)
+    assert (tmp_path / "f" / "residuals.png").stat().st_size > 1000
+
+
 def test_fit_section_and_scale(fmu_dir, model_data, tmp_path):
     """Parameters from [fit]; a fixed scale is kept; one parameter recovered from one column."""
     sc = tmp_path / "fit.toml"
