@@ -17,7 +17,7 @@ EPILOG = """examples:
   worm-cosim run scenarios/fig4a.toml --out results/fig4a --set controller.phi="0.6 pi rad"
   worm-cosim sweep scenarios/fig4c.toml --out results/fig4c --workers 2
   worm-cosim optimize scenarios/optimize_gait.toml --out results/optimize_gait --workers 2
-  worm-cosim fit scenarios/paper_experiment.toml results/hil/results.csv --out results/fit --param worm_dynamics.k=300:700
+  worm-cosim fit scenarios/hil_gait.toml results/hil_valves/results.csv --out results/fit --param pneumatics.valve_C_supply=0.5e-9:2e-9
   worm-cosim analyze controllability
   worm-cosim animate results/fig4a --out results/fig4a/crawl.gif --start 0 --stop 5   # see the gait
   worm-cosim export-ssp scenarios/smoke.toml build/smoke.ssp
@@ -63,6 +63,14 @@ def _positive_int(text):
     if n < 1:
         raise argparse.ArgumentTypeError(f"{n} must be at least 1")
     return n
+
+
+def _existing_dir(text):
+    """--fmu-dir: a folder that exists (a mistyped one would otherwise be passed over for build/fmus)."""
+    if not os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"{text}: no such folder" if not os.path.exists(text) else
+                                         f"{text}: not a folder")
+    return text
 
 
 def _segments(text):
@@ -255,6 +263,9 @@ def cmd_fit(args):
     for name, e in s["estimates"].items():
         print(f"  {name} = {e['value']:.6g}  (95 % interval {e['ci95'][0]:.6g} .. {e['ci95'][1]:.6g})"
               + ("  (at a bound)" if e["at_bound"] else ""))
+    if s["status"] != "completed":
+        print(f"fit: {s['status']}: {s['note']}; raise --max-runs", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -350,7 +361,7 @@ def make_parser():
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
-    fmu_dir = dict(default=None, help="where FMU names are looked up after the scenario's folder "
+    fmu_dir = dict(default=None, type=_existing_dir, help="where FMU names are looked up after the scenario's folder "
                                       "(default: $WORM_FMU_DIR, else build/fmus)")
 
     b = sub.add_parser("build", help="build the three FMUs (FMI 2.0 co-simulation; --fmi 3: FMI 3.0)",
@@ -452,12 +463,14 @@ def make_parser():
 
     ft = sub.add_parser("fit", help="identify parameters from recorded data (least squares, 95 %% intervals)",
                         formatter_class=argparse.RawDescriptionHelpFormatter,
-                        epilog="examples:\n  worm-cosim fit scenarios/paper_experiment.toml results/hil/results.csv --out results/fit "
-                               "--param worm_dynamics.k=300:700 --param pneumatics.contact_time_constant=0.05:0.5\n"
+                        epilog="examples:\n  worm-cosim fit scenarios/hil_gait.toml results/hil_valves/results.csv --out results/fit "
+                               "--param pneumatics.valve_C_supply=0.5e-9:2e-9 --param pneumatics.valve_C_exhaust=0.5e-9:2e-9 "
+                               "--column pneumatics.p_rear_meas   # a log of worm-cosim hil (README)\n"
                                "  worm-cosim fit scenarios/paper_experiment.toml data.csv --out results/fit --param worm_dynamics.c=1:10 "
                                "--column worm_dynamics.x_cm --set pneumatics.sensor_noise=0\n"
                                "DATA.csv: a time column and component.variable columns, as results.csv; the columns in "
-                               "both are fitted on the data's times; exit 2 when they do not overlap; docs/optimize.md")
+                               "both are fitted on the data's times; exit 2 when they do not overlap, 1 when least squares ran out of "
+                               "--max-runs before converging; docs/optimize.md")
     ft.add_argument("scenario")
     ft.add_argument("data", help="CSV with 'time' and 'component.variable' columns (results.csv, a HIL log)")
     ft.add_argument("--out", required=True, help="folder for fit.json and the residual plots")

@@ -416,3 +416,18 @@ def test_the_fmus_themselves_refuse_non_finite_and_32_bit_overflow(fmus):
         simulate_fmu(str(fmus["worm_dynamics"]), stop_time=0.01, start_values={"m1": float("inf")},
                      debug_logging=True, logger=lambda c, i, s, cat, msg: log.append(msg.decode()))
     assert any("m1 = inf is not a finite number" in m for m in log), log
+
+
+@pytest.mark.parametrize("command", [["run", str(SCENARIOS / "smoke.toml"), "--out", "OUT"],
+                                     ["sweep", str(SCENARIOS / "fig4c.toml"), "--out", "OUT"],
+                                     ["fit", str(SCENARIOS / "hil_gait.toml"), "DATA", "--out", "OUT",
+                                      "--param", "pneumatics.valve_C_supply=0.5e-9:2e-9"]])
+def test_a_missing_fmu_dir_is_an_error_not_passed_over(command, tmp_path, capsys):
+    """A mistyped --fmu-dir is refused (exit 2, naming it), not silently replaced by build/fmus."""
+    missing = tmp_path / "no_such_fmus"
+    argv = [str(tmp_path / "out") if a == "OUT" else str(tmp_path / "d.csv") if a == "DATA" else a for a in command]
+    with pytest.raises(SystemExit) as exc:
+        main(argv + ["--fmu-dir", str(missing)])
+    assert exc.value.code == 2
+    assert f"argument --fmu-dir: {missing}: no such folder" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
