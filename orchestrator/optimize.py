@@ -601,7 +601,10 @@ def plot_convergence(history: History, problem: Problem, path: Path) -> Path:
     ax.step(n, best, where="post", color="k", lw=1.5, label="best feasible so far")
     ax.set_xlabel("evaluation")
     ax.set_ylabel(problem.objective)
-    ax.set_title(f"{problem.sense} {problem.objective} over {', '.join(problem.names)}", fontsize=9)
+    import textwrap
+
+    title = f"{problem.sense} {problem.objective} over {', '.join(problem.names)}"
+    ax.set_title("\n".join(textwrap.wrap(title, 90)), fontsize=9)  # many variables: wrapped, not clipped
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -356,11 +356,12 @@ def plot_pressures(result, scenario, out_dir, summary=None) -> List[Path]:
     for ax, act in zip(axes, ("central", "front", "rear")):
         ref_name, meas_name = f"controller.p_ref_{act}", f"pneumatics.p_{act}_meas"
         if meas_name in result:
-            ax.plot(t[sel], np.asarray(result[meas_name])[sel] / PSI, "-", lw=1.2, label="measured")
+            ax.plot(t[sel], np.asarray(result[meas_name])[sel] / PSI, "-", lw=0.8, label="measured",
+                    zorder=3)  # thin, over the true pressure's wide band: both visible
         true_name = f"pneumatics.p_{act}"
         if true_name in result:
-            ax.plot(t[sel], np.asarray(result[true_name])[sel] / PSI, "-", lw=0.6, color="tab:red", alpha=0.7,
-                    label="true (chamber)")
+            ax.plot(t[sel], np.asarray(result[true_name])[sel] / PSI, "-", lw=2.4, color="tab:red", alpha=0.35,
+                    label="true (chamber)", zorder=2)
         if ref_name in result:
             ax.plot(t[sel], np.asarray(result[ref_name])[sel] / PSI, "--", lw=1.2, color="k", label="reference")
         rec = s["actuators"].get(act)
@@ -374,12 +375,14 @@ def plot_pressures(result, scenario, out_dir, summary=None) -> List[Path]:
         ax.set_title(title, fontsize=8)
         ax.set_ylabel("pressure [psi]")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, loc="upper right")
+    handles, labels = axes[0].get_legend_handles_labels()
+    if handles:  # below the axes: inside, it would cover the central's plateau
+        fig.legend(handles, labels, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"Fig. 8 look-alike: pressure tracking (protrusion "
                  f"{_param(scenario, 'controller', 'protrusion_time', 1.6):g} s, stance "
                  f"{_param(scenario, 'controller', 'stance_time', 2.4):g} s)", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.035, 1, 1))  # room for the legend
     p = out_dir / "fig8_pressures.png"
     fig.savefig(p, dpi=120)
     plt.close(fig)
