@@ -45,8 +45,8 @@ from __future__ import annotations
 import math
 from operator import attrgetter
 
-from fmus.common.elementwise import (as_int, float_form, is_scalar, logical_and, logical_not, logical_or, select, sign,
-                                     take)
+from fmus.common.elementwise import (as_int, dual, float_form, is_scalar, logical_and, logical_not, logical_or, select,
+                                     sign, take)
 from fmus.common.linalg import norm1, zoh
 from fmus.worm_dynamics.variables import link_name, table
 
@@ -57,6 +57,19 @@ _DENSE = 0.2  # omega h above which a coulomb step also checks for events inside
 
 
 _sign = sign  # float or array (the batch engine steps many sweep points at once in paper mode)
+
+
+@dual
+def _slide(v, applied, limit, release):
+    """(direction, stuck) of one mass at the start of a segment (elementwise): a moving mass keeps
+    its direction, a released one takes the release direction, one at rest sticks while the
+    applied force is within the limit and else starts in the direction of the force.  Floats go to
+    its float form (``dual``: the masks as plain branches), arrays (a batch) to this source."""
+    moving, released = v != 0.0, release != 0.0
+    stuck = logical_and(logical_not(logical_or(moving, released)), abs(applied) <= limit)
+    direction = select(moving, _sign(v), select(released, release, select(stuck, 0.0, _sign(applied))))
+    return direction, stuck
+
 _ADVANCE = {}
 _KITS = {}
 
@@ -280,18 +293,6 @@ class WormDynamics:
         self.__dict__.update(zip(self._f_names, f))
         self.__dict__.update(self._zero_stuck)
 
-    def _slide(self, v: float, applied: float, limit: float, release: float):
-        """(direction, stuck) of one mass at the start of a segment (elementwise): a moving mass keeps
-        its direction, a released one takes the release direction, one at rest sticks while the
-        applied force is within the limit and else starts in the direction of the force.  For one
-        point (the FMU) ``_slide_float``, its float form (``float_form``: the masks as plain branches)."""
-        moving, released = v != 0.0, release != 0.0
-        stuck = logical_and(logical_not(logical_or(moving, released)), abs(applied) <= limit)
-        direction = select(moving, _sign(v), select(released, release, select(stuck, 0.0, _sign(applied))))
-        return direction, stuck
-
-    _slide_float = float_form(_slide)
-
     def _step_coulomb(self, h: float) -> None:
         n = self.n
         x = self._state()
@@ -305,7 +306,7 @@ class WormDynamics:
             # a mass that stopped at once after starting to slide sits at the edge of its friction
             # cone with the applied force turning back inside: it sticks (else it would start and stop
             # again and again, a Zeno chatter; a real breakaway is still found by the stuck segment)
-            modes = [(0.0, True) if hold[i] else self._slide_float(x[2 * i + 1], app[i], limits[i], release[i])
+            modes = [(0.0, True) if hold[i] else _slide.float_form(x[2 * i + 1], app[i], limits[i], release[i])
                      for i in range(n)]
             release = [0.0] * n
             hold = [False] * n
@@ -362,11 +363,7 @@ class WormDynamics:
         """f_i, stuck_i for state x: the holding force of a stuck mass, mu m g of a sliding one."""
         app = self._applied(x, fa)
         for i, (name_f, name_s) in enumerate(zip(self._f_names, self._stuck_names)):
-            v, a, lim = x[2 * i + 1], app[i], limits[i]
-            if type(v) is float and type(a) is float and type(lim) is float:  # one point (the FMU)
-                s, st = self._slide_float(v, a, lim, 0.0)
-            else:
-                s, st = self._slide(v, a, lim, 0.0)
+            s, st = _slide(x[2 * i + 1], app[i], limits[i], 0.0)  # floats (the FMU) or arrays
             setattr(self, name_f, select(st, app[i], s * limits[i]))
             setattr(self, name_s, as_int(st))
 
@@ -396,8 +393,8 @@ class WormDynamics:
         fa = self._forces()
         limits = l1, l2 = self.friction_limits()
         app = self._applied(x, fa)
-        s1, st1 = self._slide(x[1], app[0], l1, 0.0)
-        s2, st2 = self._slide(x[3], app[1], l2, 0.0)
+        s1, st1 = _slide(x[1], app[0], l1, 0.0)
+        s2, st2 = _slide(x[3], app[1], l2, 0.0)
         u = (fa[0], select(st1, 0.0, s1 * l1), select(st2, 0.0, s2 * l2))
         pattern = select(st1, 1, 0) + select(st2, 2, 0)
         y = self._advance(self._discrete_any(pattern, h), x, u)
