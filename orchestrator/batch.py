@@ -164,13 +164,7 @@ class _Body(WormDynamics):
             self._coef = np.array([[[row[j]] for row in ad] for j in range(4)] +
                                   [[[row[j]] for row in bd] for j in range(3)])  # (7, 4, 1)
             self._cols_of = d
-        z = np.array((*x, *u))[:, None, :]  # (7, 1, K)
-        if z.dtype != float or z.ndim != 3:  # not seven float rows of K: the products one by one
-            c = self._coef
-            acc = c[0] * x[0]
-            for cj, xj in zip(c[1:], (x[1], x[2], x[3], u[0], u[1], u[2])):
-                acc += cj * xj
-            return acc
+        z = np.array((*x, *u), dtype=float)[:, None, :]  # (7, 1, K): the batch's rows are K-arrays
         p = self._coef * z  # p[j][i] = coefficient j of row i times the j-th of x0..x3, u0..u2
         acc = p[0] + p[1]
         for j in range(2, 7):
