@@ -377,8 +377,6 @@ def plot_residuals(out: Path, t, Y, model, cols, scales) -> List[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    if model is None:
-        return []
     fig, axes = plt.subplots(len(cols), 2, figsize=(10, 2.4 * len(cols)), squeeze=False,
                              gridspec_kw={"width_ratios": [3, 1]})
     for j, c in enumerate(cols):

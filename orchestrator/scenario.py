@@ -64,13 +64,9 @@ CONNECTION_KEYS = ("from", "to", "unit")
 RECORD_KEYS = ("signals", "interval")
 
 
-def _merge(base: dict, child: dict) -> dict:
-    """Deep merge for ``extends``: tables merge key by key, everything else is replaced."""
-    return _merge_into(copy.deepcopy(base), copy.deepcopy(child))
-
-
 def _merge_into(base: dict, child: dict) -> dict:
-    """``_merge`` of two tables this caller owns (fresh copies, sharing nothing): ``base`` is updated."""
+    """Deep merge for ``extends`` of two tables this caller owns (fresh copies, sharing nothing):
+    tables merge key by key, everything else is replaced; ``base`` is updated."""
     for k, v in child.items():
         if isinstance(v, dict) and isinstance(base.get(k), dict):
             _merge_into(base[k], v)
