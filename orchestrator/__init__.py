@@ -88,10 +88,8 @@ def _plot_worker(scenario):
     import importlib
 
     from .analysis import figures, module_of
-    from .analysis.plotworker import start, unavailable
+    from .analysis.plotworker import start
 
-    if unavailable():
-        return None
     try:
         name = module_of(scenario)
     except CosimError:

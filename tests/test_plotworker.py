@@ -46,8 +46,8 @@ def used(monkeypatch):
     """Records, per worker asked, whether it answered (True) or its share was drawn here (False).
     Workers forced on (WORM_PLOT_WORKER=1): by default only a process's first plots get one."""
     monkeypatch.setenv("WORM_PLOT_WORKER", "1")
-    if plotworker.unavailable():
-        pytest.skip(f"no plot worker here: {plotworker.unavailable()}")
+    if plotworker.platform_unavailable():  # no fork, one CPU: the platform cannot have a worker
+        pytest.skip(f"no plot worker on this platform: {plotworker.platform_unavailable()}")
     calls = []
     real = plotworker.PlotWorker.receive
 
@@ -165,8 +165,8 @@ def test_a_failed_run_keeps_its_rows_and_leaves_no_process(fmu_dir, tmp_path, mo
 
 def test_the_worker_exits_when_its_parent_dies(tmp_path, monkeypatch):
     monkeypatch.setenv("WORM_PLOT_WORKER", "1")
-    if plotworker.unavailable():
-        pytest.skip(plotworker.unavailable())
+    if plotworker.platform_unavailable():
+        pytest.skip(plotworker.platform_unavailable())
     code = ("import os, sys\n"
             "from orchestrator.analysis import plotworker\n"
             "w = plotworker.start()[0]\n"
@@ -191,12 +191,11 @@ def test_two_workers_draw_one_figure_each(fmu_dir, tmp_path, monkeypatch, used):
     assert _children() <= before
 
 
-def test_only_a_process_first_plotting_run_forks_a_worker(fmu_dir, tmp_path, monkeypatch):
+def test_only_a_process_first_plotting_run_forks_a_worker(fmu_dir, tmp_path):
     """The default (WORM_PLOT_WORKER unset): a worker for a process's first plots only; its later
     runs plot in-process, warm, and write the same files."""
-    monkeypatch.setenv("WORM_PLOT_WORKER", "1")  # here: whether this machine can fork one at all
-    if plotworker.unavailable():
-        pytest.skip(plotworker.unavailable())
+    if plotworker.platform_unavailable():
+        pytest.skip(plotworker.platform_unavailable())
     code = f"""
 import json
 from orchestrator import run_scenario

@@ -46,6 +46,22 @@ _LIVE: List["PlotWorker"] = []  # the workers this process started and has not c
 _spent = False  # this process has started workers once: its later plots are drawn in-process
 
 
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def platform_unavailable() -> str:
+    """'' when this platform can run a plot worker at all (fork, two CPUs), else why not."""
+    if not (hasattr(os, "fork") and sys.platform.startswith("linux")):
+        return "no fork on this platform"
+    if _cpus() < 2:
+        return "one CPU"
+    return ""
+
+
 def unavailable() -> str:
     """'' when a plot worker can be started here, else why not."""
     setting = os.environ.get("WORM_PLOT_WORKER", "").strip().lower()
@@ -56,14 +72,9 @@ def unavailable() -> str:
             return "this process has plotted before (it plots in-process from then on)"
         if "matplotlib.pyplot" in sys.modules:
             return "matplotlib is imported here already"
-    if not (hasattr(os, "fork") and sys.platform.startswith("linux")):
-        return "no fork on this platform"
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cpus = os.cpu_count() or 1
-    if cpus < 2:
-        return "one CPU"
+    platform = platform_unavailable()
+    if platform:
+        return platform
     if threading.current_thread() is not threading.main_thread() or threading.active_count() > 1:
         return "other threads are running"
     return ""
@@ -76,10 +87,7 @@ def start(modules: Sequence[str] = (), count: int = 1) -> Optional[List["PlotWor
     ``unavailable()`` (the caller then plots in its own process)."""
     if unavailable():
         return None
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cpus = os.cpu_count() or 1
+    cpus = _cpus()
     global _spent
     _spent = True
     workers: List[PlotWorker] = []
