@@ -239,6 +239,81 @@ def _chamber_pressures(ms, vbs, cs, pa, rho_a, n, inv_n, guesses, phi, pc):
     return p[:k], p[k:2 * k], p[2 * k:]
 
 
+@dual
+def _three_pressures(m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, g0, g1, g2, phi, pcol):
+    """The three chambers' pressures from their masses (``_pressure_of_mass``, g0-g2 the guesses);
+    a batch with one compliance per chamber solves them as one stacked solve."""
+    if not is_scalar(m0) and is_scalar(c0) and is_scalar(c1) and is_scalar(c2):
+        return _chamber_pressures((m0, m1, m2), (vb0, vb1, vb2), (c0, c1, c2), pa, rho_a, n_poly, inv_n,
+                                  (g0, g1, g2), phi, pcol)
+    return (_pressure_of_mass(m0, vb0, c0, pa, rho_a, n_poly, inv_n, g0, phi, pcol),
+            _pressure_of_mass(m1, vb1, c1, pa, rho_a, n_poly, inv_n, g1, phi, pcol),
+            _pressure_of_mass(m2, vb2, c2, pa, rho_a, n_poly, inv_n, g2, phi, pcol))
+
+
+@dual
+def _network(ps, pv, m0, m1, m2, f0, f1, f2, g0, g1, g2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, texp,
+             phi, pcol, ks, ke, bs, rls, as_, cs, be, rle, ae, ce, ps_stall, pv_stall, qfs, qfv, rt_s, rt_v):
+    """The network's right-hand side at state (p_S, p_V, m_rear, m_central, m_front) with the valves
+    open for the fractions f0-f2: (dp_S/dt, dp_V/dt, dm_rear/dt, dm_central/dt, dm_front/dt, q_S,
+    q_V, p_rear, p_central, p_front), the last three the chambers' pressures (the next guesses)."""
+    p0, p1, p2 = _three_pressures(m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, g0, g1, g2,
+                                  phi, pcol)
+    with errors_ignored():
+        # upstream temperature: polytropic chambers T = T_a (p/p_atm)^(1 - 1/n), k ~ sqrt(T0/T)
+        t0_ = select(p0 > 0.0, power(pa / p0, texp), 1.0)
+        t1_ = select(p1 > 0.0, power(pa / p1, texp), 1.0)
+        t2_ = select(p2 > 0.0, power(pa / p2, texp), 1.0)
+        # pumps: the air pump draws from the atmosphere; the vacuum pump moves inlet volume (p_V)
+        x = 1.0 - (ps - pa) / ps_stall
+        qs = select(x > 0.0, qfs * x, 0.0)
+        x = 1.0 - (pa - pv) / pv_stall
+        qv = select(x > 0.0, qfv * pv * x, 0.0)
+        # valves: supply path (ON) and exhaust path (OFF), ISO 6358 with k of the upstream node; a
+        # path open in no element of a batch is not computed
+        s0 = select(f0 > 0.0, f0 * valve_flow_2(ps, p0, ks, ks * t0_, bs, rls, as_, cs), 0.0) if any_(f0 > 0.0) else 0.0
+        s1 = select(f1 > 0.0, f1 * valve_flow_2(ps, p1, ks, ks * t1_, bs, rls, as_, cs), 0.0) if any_(f1 > 0.0) else 0.0
+        s2 = select(f2 > 0.0, f2 * valve_flow_2(ps, p2, ks, ks * t2_, bs, rls, as_, cs), 0.0) if any_(f2 > 0.0) else 0.0
+        e0 = select(f0 < 1.0, (1.0 - f0) * valve_flow_2(p0, pv, ke * t0_, ke, be, rle, ae, ce), 0.0) if any_(f0 < 1.0) else 0.0
+        e1 = select(f1 < 1.0, (1.0 - f1) * valve_flow_2(p1, pv, ke * t1_, ke, be, rle, ae, ce), 0.0) if any_(f1 < 1.0) else 0.0
+        e2 = select(f2 < 1.0, (1.0 - f2) * valve_flow_2(p2, pv, ke * t2_, ke, be, rle, ae, ce), 0.0) if any_(f2 < 1.0) else 0.0
+    return ((qs - s0 - s1 - s2) * rt_s, (e0 + e1 + e2 - qv) * rt_v, s0 - e0, s1 - e1, s2 - e2, qs, qv, p0, p1, p2)
+
+
+@dual
+def _rk4(n, hs, ps, pv, m0, m1, m2, f0, f1, f2, g0, g1, g2, q_in, q_out, vb0, vb1, vb2, c0, c1, c2, pa, rho_a,
+         n_poly, inv_n, texp, phi, pcol, ks, ke, bs, rls, as_, cs, be, rle, ae, ce, ps_stall, pv_stall, qfs, qfv,
+         rt_s, rt_v):
+    """n classical RK4 substeps of length hs of ``_network`` with the open fractions f0-f2 held; the
+    pumps' flows integrated with the same weights onto q_in and q_out (the air inventory's two ends).
+    Returns the state, the pressure guesses and q_in, q_out after them."""
+    h2, h6 = 0.5 * hs, hs / 6.0
+    for _ in range(n):
+        a0, a1, a2, a3, a4, a5, a6, g0, g1, g2 = _network(
+            ps, pv, m0, m1, m2, f0, f1, f2, g0, g1, g2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, texp,
+            phi, pcol, ks, ke, bs, rls, as_, cs, be, rle, ae, ce, ps_stall, pv_stall, qfs, qfv, rt_s, rt_v)
+        b0, b1, b2, b3, b4, b5, b6, g0, g1, g2 = _network(
+            ps + h2 * a0, pv + h2 * a1, m0 + h2 * a2, m1 + h2 * a3, m2 + h2 * a4, f0, f1, f2, g0, g1, g2,
+            vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, texp,
+            phi, pcol, ks, ke, bs, rls, as_, cs, be, rle, ae, ce, ps_stall, pv_stall, qfs, qfv, rt_s, rt_v)
+        d0, d1, d2, d3, d4, d5, d6, g0, g1, g2 = _network(
+            ps + h2 * b0, pv + h2 * b1, m0 + h2 * b2, m1 + h2 * b3, m2 + h2 * b4, f0, f1, f2, g0, g1, g2,
+            vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, texp,
+            phi, pcol, ks, ke, bs, rls, as_, cs, be, rle, ae, ce, ps_stall, pv_stall, qfs, qfv, rt_s, rt_v)
+        e0, e1, e2, e3, e4, e5, e6, g0, g1, g2 = _network(
+            ps + hs * d0, pv + hs * d1, m0 + hs * d2, m1 + hs * d3, m2 + hs * d4, f0, f1, f2, g0, g1, g2,
+            vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, texp,
+            phi, pcol, ks, ke, bs, rls, as_, cs, be, rle, ae, ce, ps_stall, pv_stall, qfs, qfv, rt_s, rt_v)
+        ps = ps + h6 * (a0 + 2.0 * (b0 + d0) + e0)
+        pv = pv + h6 * (a1 + 2.0 * (b1 + d1) + e1)
+        m0 = m0 + h6 * (a2 + 2.0 * (b2 + d2) + e2)
+        m1 = m1 + h6 * (a3 + 2.0 * (b3 + d3) + e3)
+        m2 = m2 + h6 * (a4 + 2.0 * (b4 + d4) + e4)
+        q_in += h6 * (a5 + 2.0 * (b5 + d5) + e5)
+        q_out += h6 * (a6 + 2.0 * (b6 + d6) + e6)
+    return ps, pv, m0, m1, m2, g0, g1, g2, q_in, q_out
+
+
 def coil_threshold(delay_on: float, delay_off: float):
     """(tau, i_th) of a first-order coil (current i -> command, time constant tau) whose valve is open
     while i > i_th, such that opening from rest takes ``delay_on`` and closing from full current
@@ -397,6 +472,7 @@ class Pneumatics:
         self._pumped = [0.0, 0.0]
         self._stiff = self._stiffness_bounds()
         self._nsub_cache = {}
+        self._rk4_arrays = None  # the batch engine's C form of _rk4, if it has one
         # valves: first-order coil with one threshold (PWM state of resolved mode)
         self._tau, self._ith = coil_threshold(self.valve_delay_on, self.valve_delay_off)
         self._period = 1.0 / self.pwm_frequency
@@ -598,69 +674,35 @@ class Pneumatics:
         c0, c1, c2 = self._compl
         pg = self._p  # pressure guesses for the Newton solves (updated in place)
 
-        # a batch solves its three chambers' pressures as one (the same function on stacked arrays)
-        stacked = batch and is_scalar(c0) and is_scalar(c1) and is_scalar(c2)
-
-        def deriv(y, f0, f1, f2):
-            ps, pv, m0, m1, m2 = y
-            if stacked:
-                p0, p1, p2 = pg[0], pg[1], pg[2] = _chamber_pressures(
-                    (m0, m1, m2), (vb0, vb1, vb2), (c0, c1, c2), pa, rho_a, n_poly, inv_n, pg, phi, pcol)
-            else:
-                p0 = pg[0] = _pressure_of_mass(m0, vb0, c0, pa, rho_a, n_poly, inv_n, pg[0], phi, pcol)
-                p1 = pg[1] = _pressure_of_mass(m1, vb1, c1, pa, rho_a, n_poly, inv_n, pg[1], phi, pcol)
-                p2 = pg[2] = _pressure_of_mass(m2, vb2, c2, pa, rho_a, n_poly, inv_n, pg[2], phi, pcol)
-            with errors_ignored():
-                # upstream temperature: polytropic chambers T = T_a (p/p_atm)^(1 - 1/n), k ~ sqrt(T0/T)
-                t0_ = select(p0 > 0.0, power(pa / p0, texp), 1.0)
-                t1_ = select(p1 > 0.0, power(pa / p1, texp), 1.0)
-                t2_ = select(p2 > 0.0, power(pa / p2, texp), 1.0)
-                # pumps: the air pump draws from the atmosphere; the vacuum pump moves inlet volume (p_V)
-                x = 1.0 - (ps - pa) / ps_stall
-                qs = select(x > 0.0, qfs * x, 0.0)
-                x = 1.0 - (pa - pv) / pv_stall
-                qv = select(x > 0.0, qfv * pv * x, 0.0)
-                # valves: supply path (ON) and exhaust path (OFF), ISO 6358 with k of the upstream node
-                s0 = select(f0 > 0.0, f0 * valve_flow_2(ps, p0, ks, ks * t0_, bs, rls, as_, cs), 0.0) if any_on0 else 0.0
-                s1 = select(f1 > 0.0, f1 * valve_flow_2(ps, p1, ks, ks * t1_, bs, rls, as_, cs), 0.0) if any_on1 else 0.0
-                s2 = select(f2 > 0.0, f2 * valve_flow_2(ps, p2, ks, ks * t2_, bs, rls, as_, cs), 0.0) if any_on2 else 0.0
-                e0 = select(f0 < 1.0, (1.0 - f0) * valve_flow_2(p0, pv, ke * t0_, ke, be, rle, ae, ce), 0.0) if any_off0 else 0.0
-                e1 = select(f1 < 1.0, (1.0 - f1) * valve_flow_2(p1, pv, ke * t1_, ke, be, rle, ae, ce), 0.0) if any_off1 else 0.0
-                e2 = select(f2 < 1.0, (1.0 - f2) * valve_flow_2(p2, pv, ke * t2_, ke, be, rle, ae, ce), 0.0) if any_off2 else 0.0
-            return ((qs - s0 - s1 - s2) * rt_s, (e0 + e1 + e2 - qv) * rt_v, s0 - e0, s1 - e1, s2 - e2, qs, qv)
-
-        any_on0 = any_on1 = any_on2 = any_off0 = any_off1 = any_off2 = True
-        y = self._y
-        m_start = (y[2], y[3], y[4])
+        args = (vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, texp, phi, pcol, ks, ke, bs, rls, as_, cs,
+                be, rle, ae, ce, ps_stall, pv_stall, qfs, qfv, rt_s, rt_v)
+        rk4 = self._rk4_arrays if batch and self._rk4_arrays is not None else None
+        ps, pv, m0, m1, m2 = self._y
+        g0, g1, g2 = pg
+        m_start = (m0, m1, m2)
         fsum = [0.0, 0.0, 0.0]
         q_in = q_out = 0.0
-        h2, h6 = 0.5 * hs, hs / 6.0
-        for i in range(n):
-            if resolved:
-                fr = self._open_fractions(t + i * hs, t + (i + 1) * hs)
-            f0, f1, f2 = fr
-            if batch:  # a valve path open in no point in this substep is not computed (one point: its own branch)
-                any_on0, any_on1, any_on2 = any_(f0 > 0.0), any_(f1 > 0.0), any_(f2 > 0.0)
-                any_off0, any_off1, any_off2 = any_(f0 < 1.0), any_(f1 < 1.0), any_(f2 < 1.0)
-            fsum[0] += f0
-            fsum[1] += f1
-            fsum[2] += f2
-            k1 = deriv(y, f0, f1, f2)
-            k2 = deriv([y[0] + h2 * k1[0], y[1] + h2 * k1[1], y[2] + h2 * k1[2], y[3] + h2 * k1[3],
-                        y[4] + h2 * k1[4]], f0, f1, f2)
-            k3 = deriv([y[0] + h2 * k2[0], y[1] + h2 * k2[1], y[2] + h2 * k2[2], y[3] + h2 * k2[3],
-                        y[4] + h2 * k2[4]], f0, f1, f2)
-            k4 = deriv([y[0] + hs * k3[0], y[1] + hs * k3[1], y[2] + hs * k3[2], y[3] + hs * k3[3],
-                        y[4] + hs * k3[4]], f0, f1, f2)
-            y = [y[r] + h6 * (k1[r] + 2.0 * (k2[r] + k3[r]) + k4[r]) for r in range(5)]
-            # the pumps' flows, integrated with the same RK4 weights (the air inventory's two ends)
-            q_in += h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5])
-            q_out += h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6])
+        # the substeps, all in one call where the open fractions hold over the step (averaged PWM)
+        runs = ((n, fr),) if not resolved else [(1, self._open_fractions(t + i * hs, t + (i + 1) * hs))
+                                                 for i in range(n)]
+        for count, (f0, f1, f2) in runs:
+            for _ in range(count):
+                fsum[0] += f0
+                fsum[1] += f1
+                fsum[2] += f2
+            if rk4 is None:
+                ps, pv, m0, m1, m2, g0, g1, g2, q_in, q_out = _rk4(
+                    count, hs, ps, pv, m0, m1, m2, f0, f1, f2, g0, g1, g2, q_in, q_out, *args)
+            else:  # the same function's C form over the batch (``orchestrator/batch.py``)
+                ps, pv, m0, m1, m2, g0, g1, g2, q_in, q_out = rk4(
+                    count, hs, ps, pv, m0, m1, m2, f0, f1, f2, g0, g1, g2, q_in, q_out, *args)
+        y = [ps, pv, m0, m1, m2]
+        pg[0], pg[1], pg[2] = g0, g1, g2
         self._y = y
         self._pumped[0] = self._pumped[0] + q_in  # not in place: may be an array the outputs share
         self._pumped[1] = self._pumped[1] + q_out
-        for j in range(3):
-            pg[j] = _pressure_of_mass(y[2 + j], self._vbase[j], self._compl[j], pa, rho_a, n_poly, inv_n, pg[j], phi, pcol)
+        pg[0], pg[1], pg[2] = _three_pressures(m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n,
+                                               g0, g1, g2, phi, pcol)
         self.mdot_rear = (y[2] - m_start[0]) / h
         self.mdot_central = (y[3] - m_start[1]) / h
         self.mdot_front = (y[4] - m_start[2]) / h
