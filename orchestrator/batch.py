@@ -37,6 +37,7 @@ from fmus.pneumatics.variables import TABLE as PNEUMATICS
 from fmus.worm_dynamics.model import COULOMB, PAPER, WormDynamics
 from fmus.worm_dynamics.variables import TABLE as BODY
 
+from . import batch_kernels
 from .batch_events import PneumaticsPerPoint, PWMPerPoint, body_step_coulomb
 from .batch_stack import stack
 from .errors import ScenarioError
@@ -303,6 +304,7 @@ def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], 
     P._y = [_full(v, k) for v in P._y]
     P._p = [_full(v, k) for v in P._p]
     P._vbase[1], P._e, P._z = _full(P._vbase[1], k), _full(P._e, k), [_full(v, k) for v in P._z]
+    P._rk4_arrays, P._three_arrays = batch_kernels.plant()  # the substeps in C, if they can be
     if P.pwm_mode == RESOLVED:  # each point's carrier and coils on its own scalar plant
         P._open_fractions = PWMPerPoint(P, plants)
     coulomb = B.friction_model == COULOMB

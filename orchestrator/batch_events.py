@@ -100,10 +100,12 @@ class PWMPerPoint:
 
     def __call__(self, t0: float, t1: float):
         p = self.stacked
-        duties = (p.duty_rear, p.duty_central, p.duty_front)
+        k = len(self.scalars)
+        cols = [d.astype(float, copy=False).tolist() if isinstance(d, np.ndarray) else [float(d)] * k
+                for d in (p.duty_rear, p.duty_central, p.duty_front)]
         fractions = []
-        for j, s in enumerate(self.scalars):
-            s.duty_rear, s.duty_central, s.duty_front = (_elem(d, j) for d in duties)
+        for s, dr, dc, df in zip(self.scalars, *cols):
+            s.duty_rear, s.duty_central, s.duty_front = dr, dc, df
             fractions.append(s._open_fractions(t0, t1))
         return [np.array(col) for col in zip(*fractions)]
 

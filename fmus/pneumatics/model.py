@@ -472,7 +472,8 @@ class Pneumatics:
         self._pumped = [0.0, 0.0]
         self._stiff = self._stiffness_bounds()
         self._nsub_cache = {}
-        self._rk4_arrays = None  # the batch engine's C form of _rk4, if it has one
+        # the batch engine's C forms of _rk4 and _three_pressures (``orchestrator/batch_kernels.py``), if any
+        self._rk4_arrays = self._three_arrays = None
         # valves: first-order coil with one threshold (PWM state of resolved mode)
         self._tau, self._ith = coil_threshold(self.valve_delay_on, self.valve_delay_off)
         self._period = 1.0 / self.pwm_frequency
@@ -676,7 +677,7 @@ class Pneumatics:
 
         args = (vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, texp, phi, pcol, ks, ke, bs, rls, as_, cs,
                 be, rle, ae, ce, ps_stall, pv_stall, qfs, qfv, rt_s, rt_v)
-        rk4 = self._rk4_arrays if batch and self._rk4_arrays is not None else None
+        rk4 = self._rk4_arrays if batch else None  # and its pressures: _three_arrays
         ps, pv, m0, m1, m2 = self._y
         g0, g1, g2 = pg
         m_start = (m0, m1, m2)
@@ -701,8 +702,12 @@ class Pneumatics:
         self._y = y
         self._pumped[0] = self._pumped[0] + q_in  # not in place: may be an array the outputs share
         self._pumped[1] = self._pumped[1] + q_out
-        pg[0], pg[1], pg[2] = _three_pressures(m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n,
-                                               g0, g1, g2, phi, pcol)
+        if rk4 is None:
+            pg[0], pg[1], pg[2] = _three_pressures(m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n,
+                                                   g0, g1, g2, phi, pcol)
+        else:
+            pg[0], pg[1], pg[2] = self._three_arrays(m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n,
+                                                     g0, g1, g2, phi, pcol)
         self.mdot_rear = (y[2] - m_start[0]) / h
         self.mdot_central = (y[3] - m_start[1]) / h
         self.mdot_front = (y[4] - m_start[2]) / h

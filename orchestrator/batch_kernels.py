@@ -1,0 +1,52 @@
+"""The C forms of the model functions the closed-loop batch engine steps most (``fmus.common.c_form``).
+
+The pneumatic plant's RK4 substeps (``fmus.pneumatics.model._rk4``: the network's right-hand side
+with its three Newton pressure solves and six valve flows, four times per substep) are most of a
+closed-loop batch step when numpy runs them: thousands of numpy calls of about a microsecond each,
+whatever the number of points.  Their C form (the same source, translated by ``c_form`` and
+compiled on first use, bit for bit the float form the FMU runs) steps all the points in one call.
+
+``plant()`` gives the pair ``(rk4, three_pressures)`` the plant's ``_step`` calls on arrays, or
+``(None, None)``, and then ``reason()`` says why (no C compiler, the compile failed, or
+``WORM_BATCH_C=0`` in the environment, which turns them off: the numpy path, for comparisons).
+Compiled once per process; the libraries are cached on disk like ``vector_libm``'s.
+"""
+from __future__ import annotations
+
+import os
+from typing import Optional, Tuple
+
+ENV = "WORM_BATCH_C"
+
+_plant = None     # (rk4, three_pressures) once made
+_reason = ""
+
+
+def plant() -> Tuple[Optional[object], Optional[object]]:
+    """The C forms of ``_rk4`` and ``_three_pressures`` over arrays, or (None, None) (see ``reason()``)."""
+    global _plant, _reason
+    if os.environ.get(ENV, "").strip() == "0":
+        _reason = f"{ENV}=0"
+        return None, None
+    if _plant is None:
+        from fmus.common import c_form
+        from fmus.pneumatics import model
+
+        rk4 = c_form.compile(model._rk4, ints=("n",))
+        three = c_form.compile(model._three_pressures) if rk4 is not None else None
+        if rk4 is None or three is None:
+            _plant, _reason = (None, None), c_form.reason() or "the C forms could not be made"
+        else:
+            _plant, _reason = (rk4, three), ""
+    return _plant
+
+
+def reason() -> str:
+    """Why ``plant()`` gave no C forms ('' if it did or was not asked yet)."""
+    return _reason
+
+
+def path() -> str:
+    """How the batch engine steps the plant here: 'C forms' or 'numpy: <why>'."""
+    rk4, _ = plant()
+    return "C forms" if rk4 is not None else f"numpy: {reason()}"
