@@ -437,6 +437,14 @@ class _Dual:
         return self.float_form(*args, **kwargs)
 
 
+def array_only(fn):
+    """Decorator: marks ``fn`` as reached for arrays only (e.g. the split of an array whose elements
+    take different branches), never by a float form.  ``fn`` is returned unchanged; the C form of a
+    dual function (``fmus/common/c_form.py``) translates a call of it as nan."""
+    fn.array_only = True
+    return fn
+
+
 def dual(fn):
     """Decorator: ``fn`` for arrays, its ``float_form`` when every argument is a float.  The float form
     of another function calls a dual's float form directly (no dispatch on the FMU's float path)."""

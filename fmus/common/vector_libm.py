@@ -25,6 +25,7 @@ import hashlib
 import math
 import os
 import platform
+import shutil
 import subprocess
 import tempfile
 from pathlib import Path
@@ -53,47 +54,55 @@ def cache_dir() -> Path:
     return base / "worm-cosim"
 
 
-def library_path(compiler: str) -> Path:
-    """Where the loops compiled by ``compiler`` are cached: keyed by the source, the flags, the
-    machine and the compiler (its resolved path, size and modification time)."""
+def library_path(compiler: str, stem: str = "vector_libm", text: Optional[bytes] = None) -> Path:
+    """Where the library compiled by ``compiler`` from the C source ``text`` (default: ``SOURCE``'s) is
+    cached: ``<stem>-<key>.so``, keyed by the source, the flags, the machine and the compiler (its
+    resolved path, size and modification time)."""
     real = os.path.realpath(compiler)
     st = os.stat(real)
     h = hashlib.sha256()
-    for part in (SOURCE.read_bytes(), repr((FLAGS, LIBS, platform.machine(), real, st.st_size,
-                                            st.st_mtime_ns)).encode()):
+    for part in (SOURCE.read_bytes() if text is None else text,
+                 repr((FLAGS, LIBS, platform.machine(), real, st.st_size, st.st_mtime_ns)).encode()):
         h.update(part)
         h.update(b"\0")
-    return cache_dir() / f"vector_libm-{h.hexdigest()[:16]}.so"
+    return cache_dir() / f"{stem}-{h.hexdigest()[:16]}.so"
 
 
 def build(cc: Optional[str] = None) -> Path:
     """The cached library, compiled first if it is not there yet.  Raises ``RuntimeError`` (no
+    compiler, the compile failed: its stderr) or ``OSError`` (the cache folder is not writable)."""
+    return build_source("vector_libm", SOURCE.read_bytes(), cc)
+
+
+def build_source(stem: str, text: bytes, cc: Optional[str] = None) -> Path:
+    """The shared library compiled from the C source ``text`` (``FLAGS``, ``LIBS``), cached as
+    ``library_path(compiler, stem, text)``; compiled first (as ``<stem>.c`` in a temporary folder of
+    the cache) if it is not there yet, and renamed into place whole.  Raises ``RuntimeError`` (no
     compiler, the compile failed: its stderr) or ``OSError`` (the cache folder is not writable)."""
     from .native import find_compiler
 
     compiler = find_compiler(cc)
     if compiler is None:
         raise RuntimeError(f"no C compiler found ({cc or os.environ.get('CC') or 'cc/gcc'})")
-    path = library_path(compiler)
+    path = library_path(compiler, stem, text)
     if path.exists():
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    tmp = tempfile.mkdtemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
-        cmd = [compiler, *FLAGS, "-o", tmp, SOURCE.name, *LIBS]
+        (Path(tmp) / f"{stem}.c").write_bytes(text)
+        cmd = [compiler, *FLAGS, "-o", f"{stem}.so", f"{stem}.c", *LIBS]
         try:
-            proc = subprocess.run(cmd, cwd=SOURCE.parent, capture_output=True, text=True)
+            proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True)
         except OSError as exc:
             raise RuntimeError(f"could not run {compiler}: {exc}") from exc
         if proc.returncode != 0:
             err = proc.stderr.strip()
-            raise RuntimeError(f"compiling {SOURCE.name} with {compiler} failed (exit {proc.returncode})"
+            raise RuntimeError(f"compiling {stem}.c with {compiler} failed (exit {proc.returncode})"
                                + (f": {err}" if err else f"; the command was {' '.join(cmd)}"))
-        os.replace(tmp, path)  # atomic: a reader sees no file or a whole one
+        os.replace(Path(tmp) / f"{stem}.so", path)  # atomic: a reader sees no file or a whole one
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        shutil.rmtree(tmp, ignore_errors=True)
     return path
 
 

@@ -64,8 +64,8 @@ from __future__ import annotations
 import math
 import random
 
-from fmus.common.elementwise import (any_, all_, dual, errors_ignored, exp, float_form, floor, is_scalar, log,
-                                     logical_and, logical_not, logical_or, power, select, sqrt)
+from fmus.common.elementwise import (any_, all_, array_only, dual, errors_ignored, exp, float_form, floor, is_scalar,
+                                     log, logical_and, logical_not, logical_or, power, select, sqrt)
 from fmus.pneumatics.variables import ACTUATORS, TABLE
 
 AVERAGED, RESOLVED = 0, 1
@@ -207,6 +207,7 @@ def _pressure_of_mass(m, vb, c, pa, rho_a, n, inv_n, guess, phi=1.0, pc=0.0):
     return _pressure_of_mass_split(m, vb, c, pa, rho_a, n, inv_n, guess, phi, pc, high)
 
 
+@array_only
 def _pressure_of_mass_split(m, vb, c, pa, rho_a, n, inv_n, guess, phi, pc, high):
     """An array whose elements take different branches of ``_pressure_of_mass``: the elements of
     each branch gathered and solved by it (m <= 0: 0, m nan: nan)."""
