@@ -424,8 +424,9 @@ class _Dual:
     """A function written once with the primitives, callable with floats (its float form) or arrays
     (itself); see ``dual``."""
 
-    def __init__(self, fn):
+    def __init__(self, fn, arrays=None):
         self.elementwise = fn
+        self.arrays = arrays or fn  # what arrays go to: fn itself, or an implementation of the same results
         self.float_form = float_form(fn)
         self.__name__, self.__qualname__, self.__doc__ = fn.__name__, fn.__qualname__, fn.__doc__
         self.__module__, self.__wrapped__ = fn.__module__, fn
@@ -433,11 +434,15 @@ class _Dual:
     def __call__(self, *args, **kwargs):
         for a in args + tuple(kwargs.values()) if kwargs else args:
             if type(a) not in _SCALAR:
-                return self.elementwise(*args, **kwargs)
+                return self.arrays(*args, **kwargs)
         return self.float_form(*args, **kwargs)
 
 
-def dual(fn):
+def dual(fn=None, *, arrays=None):
     """Decorator: ``fn`` for arrays, its ``float_form`` when every argument is a float.  The float form
-    of another function calls a dual's float form directly (no dispatch on the FMU's float path)."""
+    of another function calls a dual's float form directly (no dispatch on the FMU's float path).
+    ``@dual(arrays=impl)``: arrays go to ``impl`` instead, which must give what ``fn`` gives element by
+    element (e.g. the same solve on stacked arrays); the float form is still ``fn``'s."""
+    if fn is None:
+        return lambda f: _Dual(f, arrays)
     return _Dual(fn)

@@ -226,26 +226,27 @@ def _pressure_of_mass_split(m, vb, c, pa, rho_a, n, inv_n, guess, phi, pc, high)
     return out
 
 
-def _chamber_pressures(ms, vbs, cs, pa, rho_a, n, inv_n, guesses, phi, pc):
-    """The three chambers' ``_pressure_of_mass`` for a batch (arrays of K points), as one solve on
-    the stacked 3 K elements: a third of the numpy calls.  Each element's iterations are its own, so
-    every element ends where its own solve does.  The compliances are floats (one per chamber)."""
+def _chamber_pressures(m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, g0, g1, g2, phi, pcol):
+    """``_three_pressures`` for a batch (arrays of K points): with one compliance per chamber (floats)
+    one solve on the stacked 3 K elements, a third of the numpy calls.  Each element's iterations are
+    its own, so every element ends where its own solve does."""
     import numpy as np
 
-    k = max(np.size(v) for v in ms)
-    col = lambda vs: np.concatenate([v if type(v) is np.ndarray else np.full(k, v) for v in vs])  # noqa: E731
-    c = cs[0] if cs[0] == cs[1] == cs[2] else np.repeat(np.asarray(cs, dtype=float), k)
-    p = _pressure_of_mass.elementwise(col(ms), col(vbs), c, pa, rho_a, n, inv_n, col(guesses), phi, pc)
+    if not (is_scalar(c0) and is_scalar(c1) and is_scalar(c2)):
+        return _three_pressures.elementwise(m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n,
+                                            g0, g1, g2, phi, pcol)
+    ms, vbs, gs = (m0, m1, m2), (vb0, vb1, vb2), (g0, g1, g2)
+    k = max(np.size(v) for v in ms + vbs + gs)
+    col = lambda vs: np.concatenate([np.broadcast_to(v, (k,)) for v in vs])  # noqa: E731
+    c = c0 if c0 == c1 == c2 else np.repeat(np.asarray((c0, c1, c2), dtype=float), k)
+    p = _pressure_of_mass.elementwise(col(ms), col(vbs), c, pa, rho_a, n_poly, inv_n, col(gs), phi, pcol)
     return p[:k], p[k:2 * k], p[2 * k:]
 
 
-@dual
+@dual(arrays=_chamber_pressures)
 def _three_pressures(m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, g0, g1, g2, phi, pcol):
     """The three chambers' pressures from their masses (``_pressure_of_mass``, g0-g2 the guesses);
-    a batch with one compliance per chamber solves them as one stacked solve."""
-    if not is_scalar(m0) and is_scalar(c0) and is_scalar(c1) and is_scalar(c2):
-        return _chamber_pressures((m0, m1, m2), (vb0, vb1, vb2), (c0, c1, c2), pa, rho_a, n_poly, inv_n,
-                                  (g0, g1, g2), phi, pcol)
+    arrays go to ``_chamber_pressures`` (one stacked solve)."""
     return (_pressure_of_mass(m0, vb0, c0, pa, rho_a, n_poly, inv_n, g0, phi, pcol),
             _pressure_of_mass(m1, vb1, c1, pa, rho_a, n_poly, inv_n, g1, phi, pcol),
             _pressure_of_mass(m2, vb2, c2, pa, rho_a, n_poly, inv_n, g2, phi, pcol))
