@@ -5,7 +5,8 @@ shipped, ``resolved``), ``--points`` points of ``--stop-time`` s (default 32 of 
 target: >= 10x), a list of gait timings and central pressures.  Rows:
 
 ``binary``   ``worm-cosim sweep --no-batch --workers 1`` (the FMU binaries through fmpy, one process)
-``batch``    ``worm-cosim sweep --batch --workers 1`` (all points stepped together in numpy)
+``batch``    ``worm-cosim sweep --batch --workers 1`` (all points stepped together: numpy, and the plant's
+             RK4 substeps through their C forms, ``orchestrator/batch_kernels.py``; ``--numpy``: numpy only)
 
 both through ``run_sweep`` in this process (what the CLI calls), the same points, and the results
 are checked equal bit for bit.  ``--scale K1,K2,...`` then times the batch engine alone at other
@@ -26,6 +27,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import shutil
 import tempfile
 import time
@@ -176,15 +178,23 @@ def main():
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--base", default=None, help="compare the batch engine alone with the checkout at this path")
     ap.add_argument("--repeat", type=int, default=3, help="runs per engine with --base (default 3)")
+    ap.add_argument("--numpy", action="store_true",
+                    help="the plant's substeps in numpy, not their C forms (WORM_BATCH_C=0)")
     args = ap.parse_args()
+    if args.numpy:
+        os.environ["WORM_BATCH_C"] = "0"
     if args.base:
         compare_base(Path(args.base), args.points, args.scale_stop_time, args.pwm, args.repeat)
         return
-    fmu_dir = Path(args.fmu_dir)
+    fmu_dir = Path(args.fmu_dir).resolve()
     if not (fmu_dir / "pneumatics.fmu").exists():
         from fmus.build import build
 
         build(fmu_dir, log=lambda *a: None)
+    os.environ.setdefault("WORM_FMU_DIR", str(fmu_dir))  # for the runs of the batch engine alone
+    from orchestrator import batch_kernels
+
+    print(f"the batch engine's plant substeps: {batch_kernels.path()}")
     tmp = Path(tempfile.mkdtemp(prefix="bench_batch_cl_"))
     try:
         sc = _scenario(tmp, args.points, args.stop_time, args.pwm)
