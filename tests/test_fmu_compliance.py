@@ -30,6 +30,7 @@ def test_model_description_follows_the_variable_table(fmus, name):
     assert cs.get("canGetAndSetFMUstate") == "true"
     assert f"binaries/linux64/{name}.so" in names
     assert not any(n.startswith("binaries/win64") for n in names)
+    assert not any("vector_libm" in n or "c_form" in n for n in names), names  # build/batch-only modules
     units = {u.get("name") for u in root.iter("Unit")}
     svs = root.find("ModelVariables").findall("ScalarVariable")
     assert [sv.get("name") for sv in svs] == [v.name for v in table]

@@ -179,10 +179,14 @@ def test_without_a_working_compiler_the_arrays_map_math(tmp_path):
     assert proc.stdout.strip().startswith("math mapped: no C compiler found"), proc.stdout
 
 
-def test_the_fmus_do_not_ship_the_loader_and_elementwise_works_without_it(tmp_path):
+def test_the_fmus_do_not_ship_the_loader_or_c_form_and_elementwise_works_without_them(tmp_path):
     from fmus.build import RUNTIME_COMMON, sources
 
-    assert not any("vector_libm" in name for name in sources("pneumatics")), sorted(sources("pneumatics"))
+    for fmu in ("pneumatics", "worm_dynamics", "controller"):  # nor the C form's translator (c_form.py)
+        shipped = sources(fmu)
+        assert not any("vector_libm" in name or "c_form" in name for name in shipped), sorted(shipped)
+        assert not any("c_form" in text or "vector_libm" in text
+                       for name, text in shipped.items() if name != "common/elementwise.py"), fmu
     assert "elementwise.py" in RUNTIME_COMMON
     # elementwise alone in a package (as in an FMU): arrays fall back to mapping math
     pkg = tmp_path / "pkg"
