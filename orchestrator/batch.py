@@ -304,7 +304,7 @@ def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], 
     P._y = [_full(v, k) for v in P._y]
     P._p = [_full(v, k) for v in P._p]
     P._vbase[1], P._e, P._z = _full(P._vbase[1], k), _full(P._e, k), [_full(v, k) for v in P._z]
-    P._rk4_arrays, P._three_arrays = batch_kernels.plant()  # the substeps in C, if they can be
+    P.__dict__.update(batch_kernels.plant())  # the substeps and the step's end in C, if they can be
     if P.pwm_mode == RESOLVED:  # each point's carrier and coils on its own scalar plant
         P._open_fractions = PWMPerPoint(P, plants)
     coulomb = B.friction_model == COULOMB

@@ -6,15 +6,15 @@ closed-loop batch step when numpy runs them: thousands of numpy calls of about a
 whatever the number of points.  Their C form (the same source, translated by ``c_form`` and
 compiled on first use, bit for bit the float form the FMU runs) steps all the points in one call.
 
-``plant()`` gives the pair ``(rk4, three_pressures)`` the plant's ``_step`` calls on arrays, or
-``(None, None)``, and then ``reason()`` says why (no C compiler, the compile failed, or
+``plant()`` gives the hooks the plant's ``_step`` calls on arrays (its RK4 substeps, its pressure
+solves and the end of its step), or ``{}``, and then ``reason()`` says why (no C compiler, the compile failed, or
 ``WORM_BATCH_C=0`` in the environment, which turns them off: the numpy path, for comparisons).
 Compiled once per process; the libraries are cached on disk like ``vector_libm``'s.
 """
 from __future__ import annotations
 
 import os
-from typing import Optional, Tuple
+from typing import Dict
 
 ENV = "WORM_BATCH_C"
 
@@ -22,22 +22,26 @@ _plant = None     # (rk4, three_pressures) once made
 _reason = ""
 
 
-def plant() -> Tuple[Optional[object], Optional[object]]:
-    """The C forms of ``_rk4`` and ``_three_pressures`` over arrays, or (None, None) (see ``reason()``)."""
+def plant() -> Dict[str, object]:
+    """The plant's hooks for arrays (``_rk4_arrays``, ``_three_arrays``, ``_end_arrays``: the C forms
+    of ``_rk4``, ``_three_pressures`` and ``_step_end``), or {} (see ``reason()``)."""
     global _plant, _reason
     if os.environ.get(ENV, "").strip() == "0":
         _reason = f"{ENV}=0"
-        return None, None
+        return {}
     if _plant is None:
         from fmus.common import c_form
         from fmus.pneumatics import model
 
-        rk4 = c_form.compile(model._rk4, ints=("n",))
-        three = c_form.compile(model._three_pressures) if rk4 is not None else None
-        if rk4 is None or three is None:
-            _plant, _reason = (None, None), c_form.reason() or "the C forms could not be made"
-        else:
-            _plant, _reason = (rk4, three), ""
+        hooks = {}
+        for hook, fn, ints in (("_rk4_arrays", model._rk4, ("n",)), ("_three_arrays", model._three_pressures, ()),
+                               ("_end_arrays", model._step_end, ())):
+            kernel = c_form.compile(fn, ints=ints)
+            if kernel is None:
+                _plant, _reason = {}, c_form.reason() or f"the C form of {fn.__name__} could not be made"
+                return _plant
+            hooks[hook] = kernel
+        _plant, _reason = hooks, ""
     return _plant
 
 
@@ -48,5 +52,4 @@ def reason() -> str:
 
 def path() -> str:
     """How the batch engine steps the plant here: 'C forms' or 'numpy: <why>'."""
-    rk4, _ = plant()
-    return "C forms" if rk4 is not None else f"numpy: {reason()}"
+    return "C forms" if plant() else f"numpy: {reason()}"

@@ -369,48 +369,83 @@ def coil_period(i0: float, d: float, period: float, tau: float, i_th: float):
     return t_open, t_close, i_end
 
 
+@dual
 def sensor_counts(p_gauge: float, p_min: float, p_max: float, bits: int) -> float:
     """ASDX analog transfer function, V_out / V_supply = 0.8 (p - p_min) / (p_max - p_min) + 0.1,
     limited to the rails [0, 1] and read by a ``bits``-bit ratiometric ADC (0: no quantisation);
     returns the output as a fraction of the supply."""
     f = 0.8 * (p_gauge - p_min) / (p_max - p_min) + 0.1
     if bits > 0:
-        full = float(1 << bits)
+        full = 2.0 ** bits  # 2^bits exactly (pow of 2 to an integer)
         f = floor(f * full + 0.5) / full
         top = (full - 1.0) / full
         return select(f < 0.0, 0.0, select(f > top, top, f))
     return select(f < 0.0, 0.0, select(f > 1.0, 1.0, f))
 
 
+@dual
 def sensor_pressure(fraction: float, p_min: float, p_max: float) -> float:
     """The pressure the controller computes from the output fraction (inverse of the 10-90 % line)."""
     return p_min + (fraction - 0.1) * (p_max - p_min) / 0.8
 
 
+@dual
 def smoothstep(x: float) -> float:
     return select(x <= 0.0, 0.0, select(x >= 1.0, 1.0, x * x * (3.0 - 2.0 * x)))
 
 
 # ---- the laws that couple the chambers to the body (also used by the HIL master's body twin)
+@dual
 def actuator_force(p_central_gauge: float, area: float, area_vacuum: float) -> float:
     """f_a [N] from the central gauge pressure: the full area pushes, a collapsing wall pulls weakly."""
     return select(p_central_gauge >= 0.0, area, area_vacuum) * p_central_gauge
 
 
+@dual
 def load_share(p_gauge: float, p_contact: float, p_firm: float) -> float:
     """Share of the weight an extremal actuator carries at gauge pressure p (0 below contact, 1 when firm)."""
     return smoothstep((p_gauge - p_contact) / (p_firm - p_contact))
 
 
+@dual
 def contact_lag(z: float, share: float, h: float, tau: float) -> float:
     """The contact state after a step h: first-order lag tau, exact for a share held over the step."""
-    w = 1.0 if tau <= 0.0 else 1.0 - math.exp(-h / tau)
+    w = 1.0 if tau <= 0.0 else 1.0 - exp(-h / tau)
     return z + w * (share - z)
 
 
+@dual
 def friction_coefficient(z: float, mu_low: float, mu_high: float) -> float:
     """mu between the casing's (z = 0) and the silicone's (z = 1)."""
     return mu_low + (mu_high - mu_low) * z
+
+
+@dual
+def _output_values(ps, pv, p0, p1, p2, z0, z1, pa, cap_s, cap_v, area, area_vacuum, mu_low, mu_high):
+    """(p_supply, p_vacuum, p_rear, p_central, p_front, m_air_supply, m_air_vacuum, f_a, mu1, mu2) of the
+    state: gauge pressures, the sides' air masses, the force on the body and the feet's friction."""
+    pc = p1 - pa
+    return (ps - pa, pv - pa, p0 - pa, pc, p2 - pa, ps * cap_s, pv * cap_v, actuator_force(pc, area, area_vacuum),
+            friction_coefficient(z0, mu_low, mu_high), friction_coefficient(z1, mu_low, mu_high))
+
+
+@dual
+def _step_end(ps, pv, m0, m1, m2, p0, p1, p2, z0, z1, ms0, ms1, ms2, h, pa, tau, p_contact, p_firm, cap_s, cap_v,
+              area, area_vacuum, mu_low, mu_high):
+    """The end of a step from the state it reached (masses from ms0-ms2 at its start): (mdot_rear,
+    mdot_central, mdot_front, z_rear, z_front) and ``_output_values``.  The contact states follow
+    the load shares by their lag (exact for a share held over the step)."""
+    z0 = contact_lag(z0, load_share(p0 - pa, p_contact, p_firm), h, tau)
+    z1 = contact_lag(z1, load_share(p2 - pa, p_contact, p_firm), h, tau)
+    o0, o1, o2, o3, o4, o5, o6, o7, o8, o9 = _output_values(ps, pv, p0, p1, p2, z0, z1, pa, cap_s, cap_v, area,
+                                                            area_vacuum, mu_low, mu_high)
+    return (m0 - ms0) / h, (m1 - ms1) / h, (m2 - ms2) / h, z0, z1, o0, o1, o2, o3, o4, o5, o6, o7, o8, o9
+
+
+@dual
+def _reading(p_gauge, p_min, p_max, bits):
+    """The pressure the controller reads from a sensor at p_gauge (noise already added)."""
+    return sensor_pressure(sensor_counts(p_gauge, p_min, p_max, bits), p_min, p_max)
 
 
 class Pneumatics:
@@ -474,8 +509,8 @@ class Pneumatics:
         self._pumped = [0.0, 0.0]
         self._stiff = self._stiffness_bounds()
         self._nsub_cache = {}
-        # the batch engine's C forms of _rk4 and _three_pressures (``orchestrator/batch_kernels.py``), if any
-        self._rk4_arrays = self._three_arrays = None
+        # the batch engine's C forms of _rk4, _three_pressures, _step_end (``orchestrator/batch_kernels.py``), if any
+        self._rk4_arrays = self._three_arrays = self._end_arrays = None
         # valves: first-order coil with one threshold (PWM state of resolved mode)
         self._tau, self._ith = coil_threshold(self.valve_delay_on, self.valve_delay_off)
         self._period = 1.0 / self.pwm_frequency
@@ -679,7 +714,7 @@ class Pneumatics:
 
         args = (vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, texp, phi, pcol, ks, ke, bs, rls, as_, cs,
                 be, rle, ae, ce, ps_stall, pv_stall, qfs, qfv, rt_s, rt_v)
-        rk4 = self._rk4_arrays if batch else None  # and its pressures: _three_arrays
+        rk4 = self._rk4_arrays if batch else None  # and its pressures, _three_arrays, and end, _end_arrays
         ps, pv, m0, m1, m2 = self._y
         g0, g1, g2 = pg
         m_start = (m0, m1, m2)
@@ -710,16 +745,17 @@ class Pneumatics:
         else:
             pg[0], pg[1], pg[2] = self._three_arrays(m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n,
                                                      g0, g1, g2, phi, pcol)
-        self.mdot_rear = (y[2] - m_start[0]) / h
-        self.mdot_central = (y[3] - m_start[1]) / h
-        self.mdot_front = (y[4] - m_start[2]) / h
         self.duty_eff_rear, self.duty_eff_central, self.duty_eff_front = (fsum[0] / n, fsum[1] / n, fsum[2] / n)
         self.substeps = n
-        # contact lag (exact for a load share held over the step)
-        tau = self.contact_time_constant
-        self._z[0] = contact_lag(self._z[0], self._load_share(pg[0] - pa), h, tau)
-        self._z[1] = contact_lag(self._z[1], self._load_share(pg[2] - pa), h, tau)
-        self._outputs()
+        end = (ps, pv, m0, m1, m2, pg[0], pg[1], pg[2], self._z[0], self._z[1], m_start[0], m_start[1], m_start[2], h,
+               pa, self.contact_time_constant, self.p_contact, self.p_firm, self._cap_s, self._cap_v,
+               self.area_central, self.area_central_vacuum, self.mu_low, self.mu_high)
+        if rk4 is None:
+            out = _step_end(*end)
+        else:
+            out = self._end_arrays(*end)
+        self.mdot_rear, self.mdot_central, self.mdot_front, self._z[0], self._z[1] = out[:5]
+        self._set_outputs(out[5:])
         count = math.floor((t + h) * self.sensor_rate + 1e-9)
         if count > self._sample_count:
             self._sample_count = count
@@ -730,17 +766,18 @@ class Pneumatics:
 
     # ------------------------------------------------------------ outputs
     def _outputs(self) -> None:
-        y, p, pa = self._y, self._p, self._pa
-        self.p_supply = y[0] - pa
-        self.p_vacuum = y[1] - pa
-        self.p_rear, self.p_central, self.p_front = p[0] - pa, p[1] - pa, p[2] - pa
+        y, p = self._y, self._p
+        self._set_outputs(_output_values(y[0], y[1], p[0], p[1], p[2], self._z[0], self._z[1], self._pa, self._cap_s,
+                                         self._cap_v, self.area_central, self.area_central_vacuum, self.mu_low,
+                                         self.mu_high))
+
+    def _set_outputs(self, values) -> None:
+        """The outputs from ``_output_values`` and the state (the masses, the pumped air)."""
+        y = self._y
+        (self.p_supply, self.p_vacuum, self.p_rear, self.p_central, self.p_front, self.m_air_supply, self.m_air_vacuum,
+         self.f_a, self.mu1, self.mu2) = values
         self.m_air_rear, self.m_air_central, self.m_air_front = y[2], y[3], y[4]
-        self.m_air_supply = y[0] * self._cap_s
-        self.m_air_vacuum = y[1] * self._cap_v
         self.m_pumped_in, self.m_pumped_out = self._pumped
-        self.f_a = actuator_force(self.p_central, self.area_central, self.area_central_vacuum)
-        self.mu1 = friction_coefficient(self._z[0], self.mu_low, self.mu_high)
-        self.mu2 = friction_coefficient(self._z[1], self.mu_low, self.mu_high)
 
     def sensor_limits(self):
         """(lowest, highest) gauge pressure the sensor can report (its output at the rails)."""
@@ -754,7 +791,7 @@ class Pneumatics:
         if self.sensor_noise > 0.0:
             p_gauge = p_gauge + self._rng.gauss(0.0, self.sensor_noise)  # not in place: may be an array
         lo, hi = self._sens
-        return sensor_pressure(sensor_counts(p_gauge, lo, hi, self.sensor_adc_bits), lo, hi)
+        return _reading(p_gauge, lo, hi, self.sensor_adc_bits)
 
     def _sample(self) -> None:
         self.p_rear_meas = self.read_sensor(self.p_rear)
