@@ -421,6 +421,28 @@ def friction_coefficient(z: float, mu_low: float, mu_high: float) -> float:
 
 
 @dual
+def effective_duty(d, tau, ith, period):
+    """Mean open fraction of a valve driven at constant duty d: its coil's (time constant tau, threshold
+    ith) periodic steady state over the carrier period (``Pneumatics.effective_duty``)."""
+    inner = d  # an ideal valve (tau = 0) follows the duty
+    if tau > 0.0 and any_(logical_and(d > 0.0, d < 1.0)):
+        with errors_ignored():
+            a = exp(-d * period / tau)
+            b = exp(-(1.0 - d) * period / tau)
+            i1 = (1.0 - a) / (1.0 - a * b)
+            i0 = b * i1
+            inner = select(i1 <= ith, 0.0, select(
+                i0 >= ith, 1.0, (d * period + tau * log(i1 / ith) - tau * log((1.0 - i0) / (1.0 - ith))) / period))
+    return select(d <= 0.0, 0.0, select(d >= 1.0, 1.0, inner))
+
+
+@dual
+def _three_duties(d0, d1, d2, tau, ith, period):
+    """``effective_duty`` of the three valves."""
+    return effective_duty(d0, tau, ith, period), effective_duty(d1, tau, ith, period), effective_duty(d2, tau, ith, period)
+
+
+@dual
 def _output_values(ps, pv, p0, p1, p2, z0, z1, pa, cap_s, cap_v, area, area_vacuum, mu_low, mu_high):
     """(p_supply, p_vacuum, p_rear, p_central, p_front, m_air_supply, m_air_vacuum, f_a, mu1, mu2) of the
     state: gauge pressures, the sides' air masses, the force on the body and the feet's friction."""
@@ -510,7 +532,7 @@ class Pneumatics:
         self._stiff = self._stiffness_bounds()
         self._nsub_cache = {}
         # the batch engine's C forms of _rk4, _three_pressures, _step_end (``orchestrator/batch_kernels.py``), if any
-        self._rk4_arrays = self._three_arrays = self._end_arrays = None
+        self._rk4_arrays = self._three_arrays = self._end_arrays = self._duty_arrays = self._reading_arrays = None
         # valves: first-order coil with one threshold (PWM state of resolved mode)
         self._tau, self._ith = coil_threshold(self.valve_delay_on, self.valve_delay_off)
         self._period = 1.0 / self.pwm_frequency
@@ -591,24 +613,7 @@ class Pneumatics:
         with ``a = e^(-d T/tau)``, ``b = e^(-(1-d) T/tau)``.  The valve is open while ``i > i_th``,
         from ``t_open = tau ln((1 - i0)/(1 - i_th))`` to ``t_close = d T + tau ln(i1/i_th)``.
         """
-        if is_scalar(d):
-            return self._effective_duty_float(d)
-        return self._effective_duty(d)
-
-    def _effective_duty(self, d):
-        tau, ith, period = self._tau, self._ith, self._period
-        inner = d  # an ideal valve (tau = 0) follows the duty
-        if tau > 0.0 and any_(logical_and(d > 0.0, d < 1.0)):
-            with errors_ignored():
-                a = exp(-d * period / tau)
-                b = exp(-(1.0 - d) * period / tau)
-                i1 = (1.0 - a) / (1.0 - a * b)
-                i0 = b * i1
-                inner = select(i1 <= ith, 0.0, select(
-                    i0 >= ith, 1.0, (d * period + tau * log(i1 / ith) - tau * log((1.0 - i0) / (1.0 - ith))) / period))
-        return select(d <= 0.0, 0.0, select(d >= 1.0, 1.0, inner))
-
-    _effective_duty_float = float_form(_effective_duty)
+        return effective_duty(d, self._tau, self._ith, self._period)
 
     def chamber_pressure(self, j: int, m: float, guess: float = 0.0) -> float:
         """Absolute pressure of chamber j holding air mass m (inverse of ``chamber_mass``)."""
@@ -696,8 +701,11 @@ class Pneumatics:
         hs = h / n
         resolved = self.pwm_mode == RESOLVED
         if not resolved:
-            ed = self._effective_duty if batch else self._effective_duty_float
-            fr = [ed(self.duty_rear), ed(self.duty_central), ed(self.duty_front)]
+            duties = (self.duty_rear, self.duty_central, self.duty_front, self._tau, self._ith, self._period)
+            if batch and self._duty_arrays is not None:
+                fr = self._duty_arrays(*duties)
+            else:
+                fr = _three_duties(*duties)
         pa = self._pa
         rho_a, n_poly, inv_n, texp = self._rho_a, self.n_poly, self._inv_n, self._texp
         phi, pcol = self._phi, self._pcol
@@ -791,6 +799,8 @@ class Pneumatics:
         if self.sensor_noise > 0.0:
             p_gauge = p_gauge + self._rng.gauss(0.0, self.sensor_noise)  # not in place: may be an array
         lo, hi = self._sens
+        if self._reading_arrays is not None and not is_scalar(p_gauge):  # a batch's C form
+            return self._reading_arrays(p_gauge, lo, hi, self.sensor_adc_bits)
         return _reading(p_gauge, lo, hi, self.sensor_adc_bits)
 
     def _sample(self) -> None:
