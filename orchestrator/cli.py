@@ -204,6 +204,14 @@ def cmd_sweep(args):
         if path.startswith("math mapped"):  # numpy's sin/exp/... not exact here and no C loops
             print(f"sweep: sin/exp/log/pow map Python's math over the points (exact, slower): the C loops "
                   f"(fmus/common/vector_libm.py) are not available: {path.split(': ', 1)[1]}", file=sys.stderr)
+        from .sweep import closed_loop
+
+        if closed_loop(args.scenario, overrides, args.fmu_dir):
+            from . import batch_kernels
+
+            if not batch_kernels.plant():
+                print(f"sweep: the closed loop's plant steps in numpy, not its C forms ({batch_kernels.reason()}): "
+                      f"slower than the FMUs below a few dozen points (--no-batch runs the FMUs)", file=sys.stderr)
     table = run_sweep(args.scenario, args.out, workers=args.workers,
                       overrides=overrides, fmu_dir=args.fmu_dir,
                       progress=args.progress, scheduler=args.scheduler, restart=args.restart, batch=batch)

@@ -1,0 +1,77 @@
+"""The closed-loop batch engine's C forms (``orchestrator/batch_kernels.py``): taken when available,
+the same bits as the numpy path and the FMU binaries, and said when they are not available."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.test_batch_closed_loop import FINALS, SURFACE, _closed_loop_sweep
+
+
+def _group(sc, fmu_dir, pwm):
+    """The four points of ``_closed_loop_sweep`` through ``run_closed_loop_group`` (0.3 s)."""
+    from fmus.common.vartable import PSI
+    from orchestrator.batch import _params, run_closed_loop_group
+    from orchestrator.scenario import load_scenario
+
+    scenario = load_scenario(sc, {"simulation.stop_time": 0.3, "pneumatics.pwm_mode": pwm}, fmu_dir)
+    base = {c: _params(scenario, c) for c in ("controller", "pneumatics", "worm_dynamics")}
+    params = []
+    for pt, st, pc in ((1.6, 2.4, 3.0), (0.35, 0.5, 2.6), (0.5, 0.45, 3.2), (0.25, 0.6, 3.0)):
+        p = {c: dict(v) for c, v in base.items()}
+        p["controller"].update(protrusion_time=pt, stance_time=st, p_ref_central_2=pc * PSI, p_ref_central_3=pc * PSI)
+        params.append(p)
+    out = run_closed_loop_group(params, list(FINALS), scenario.step_size, scenario.n_steps, scenario.start_time)
+    return {f: np.asarray(v, dtype=float) for f, v in out.items()}
+
+
+@pytest.mark.parametrize("pwm", ["averaged", "resolved"])
+def test_the_batch_steps_the_plant_through_its_c_forms_with_the_numpy_paths_bits(fmu_dir, tmp_path, monkeypatch,
+                                                                                 pwm):
+    from orchestrator import batch_kernels
+
+    hooks = batch_kernels.plant()
+    assert set(hooks) == {"_rk4_arrays", "_three_arrays", "_end_arrays", "_duty_arrays", "_reading_arrays"}, \
+        batch_kernels.reason()
+    calls = dict.fromkeys(hooks, 0)
+
+    def spy(name, kernel):
+        def call(*args):
+            calls[name] += 1
+            return kernel(*args)
+        return call
+
+    monkeypatch.setattr(batch_kernels, "_plant", {n: spy(n, k) for n, k in hooks.items()})
+    sc = _closed_loop_sweep(tmp_path, SURFACE, pwm=pwm)
+    c_path = _group(sc, fmu_dir, pwm)
+    assert calls["_rk4_arrays"] >= 300 and calls["_end_arrays"] == 300 and calls["_three_arrays"] == 300
+    assert calls["_reading_arrays"] > 0 and (calls["_duty_arrays"] == 300 if pwm == "averaged" else True)
+    monkeypatch.setenv(batch_kernels.ENV, "0")
+    assert batch_kernels.plant() == {} and batch_kernels.path() == "numpy: WORM_BATCH_C=0"
+    numpy_path = _group(sc, fmu_dir, pwm)
+    for f in FINALS:
+        assert c_path[f].tobytes() == numpy_path[f].tobytes(), f  # the same bits
+
+
+def test_a_sweep_without_the_c_forms_says_the_plant_steps_in_numpy(fmu_dir, tmp_path, monkeypatch, capsys):
+    from orchestrator import batch_kernels
+    from orchestrator.cli import main
+
+    sc = _closed_loop_sweep(tmp_path, stop_time=0.02)
+    assert main(["sweep", str(sc), "--out", str(tmp_path / "a"), "--workers", "1", "--fmu-dir", str(fmu_dir)]) == 0
+    assert "numpy, not its C forms" not in capsys.readouterr().err
+    monkeypatch.setenv(batch_kernels.ENV, "0")
+    assert main(["sweep", str(sc), "--out", str(tmp_path / "b"), "--workers", "1", "--fmu-dir", str(fmu_dir)]) == 0
+    err = capsys.readouterr().err
+    assert "sweep: the closed loop's plant steps in numpy, not its C forms (WORM_BATCH_C=0)" in err, err
+
+
+def test_without_a_compiler_the_batch_falls_back_to_numpy_and_says_why(monkeypatch):
+    from fmus.common import c_form
+    from orchestrator import batch_kernels
+
+    monkeypatch.setattr(batch_kernels, "_plant", None)
+    monkeypatch.setattr(c_form, "compile", lambda fn, ints=(): None)
+    monkeypatch.setattr(c_form, "reason", lambda: "no C compiler found (cc/gcc)")
+    assert batch_kernels.plant() == {}
+    assert batch_kernels.path() == "numpy: no C compiler found (cc/gcc)"
