@@ -25,7 +25,7 @@ _reason = ""
 def plant() -> Dict[str, object]:
     """The plant's hooks for arrays (``_rk4_arrays``, ``_three_arrays``, ``_end_arrays``, ``_duty_arrays``,
     ``_reading_arrays``: the C forms of ``_rk4``, ``_three_pressures``, ``_step_end``, ``_three_duties``
-    and ``_reading``), or {} (see ``reason()``)."""
+    and ``_three_readings``), or {} (see ``reason()``)."""
     global _plant, _reason
     if os.environ.get(ENV, "").strip() == "0":
         _reason = f"{ENV}=0"
@@ -37,7 +37,7 @@ def plant() -> Dict[str, object]:
         hooks = {}
         for hook, fn, ints in (("_rk4_arrays", model._rk4, ("n",)), ("_three_arrays", model._three_pressures, ()),
                                ("_end_arrays", model._step_end, ()), ("_duty_arrays", model._three_duties, ()),
-                               ("_reading_arrays", model._reading, ("bits",))):
+                               ("_reading_arrays", model._three_readings, ("bits",))):
             kernel = c_form.compile(fn, ints=ints)
             if kernel is None:
                 _plant, _reason = {}, c_form.reason() or f"the C form of {fn.__name__} could not be made"

@@ -470,6 +470,12 @@ def _reading(p_gauge, p_min, p_max, bits):
     return sensor_pressure(sensor_counts(p_gauge, p_min, p_max, bits), p_min, p_max)
 
 
+@dual
+def _three_readings(p0, p1, p2, p_min, p_max, bits):
+    """``_reading`` of the three sensors."""
+    return _reading(p0, p_min, p_max, bits), _reading(p1, p_min, p_max, bits), _reading(p2, p_min, p_max, bits)
+
+
 class Pneumatics:
     """The pneumatic plant. Attributes are the variables of ``TABLE``."""
 
@@ -794,16 +800,23 @@ class Pneumatics:
         top = (1.0 - 1.0 / (1 << bits)) if bits > 0 else 1.0
         return sensor_pressure(0.0, lo, hi), sensor_pressure(top, lo, hi)
 
+    def _noisy(self, p_gauge):
+        """The gauge pressure the sensor sees: plus its noise (one draw from the generator)."""
+        if self.sensor_noise > 0.0:
+            return p_gauge + self._rng.gauss(0.0, self.sensor_noise)  # not in place: may be an array
+        return p_gauge
+
     def read_sensor(self, p_gauge: float) -> float:
         """One ASDX reading of a gauge pressure (draws noise from the generator)."""
-        if self.sensor_noise > 0.0:
-            p_gauge = p_gauge + self._rng.gauss(0.0, self.sensor_noise)  # not in place: may be an array
         lo, hi = self._sens
-        if self._reading_arrays is not None and not is_scalar(p_gauge):  # a batch's C form
-            return self._reading_arrays(p_gauge, lo, hi, self.sensor_adc_bits)
-        return _reading(p_gauge, lo, hi, self.sensor_adc_bits)
+        return _reading(self._noisy(p_gauge), lo, hi, self.sensor_adc_bits)
 
     def _sample(self) -> None:
-        self.p_rear_meas = self.read_sensor(self.p_rear)
-        self.p_central_meas = self.read_sensor(self.p_central)
-        self.p_front_meas = self.read_sensor(self.p_front)
+        """The three sensors read (their noise drawn in the order rear, central, front)."""
+        p0, p1, p2 = self._noisy(self.p_rear), self._noisy(self.p_central), self._noisy(self.p_front)
+        lo, hi = self._sens
+        if self._reading_arrays is not None and not is_scalar(p0):  # a batch: the C form
+            meas = self._reading_arrays(p0, p1, p2, lo, hi, self.sensor_adc_bits)
+        else:
+            meas = _three_readings(p0, p1, p2, lo, hi, self.sensor_adc_bits)
+        self.p_rear_meas, self.p_central_meas, self.p_front_meas = meas
