@@ -16,7 +16,7 @@ function, its file and line, and the construct.  Not shipped in the FMUs (which 
 Why bit-identical: the C is the float form (``float_form``: the masks read as lazy branches) operation
 for operation, in Python's order.  +, -, *, / and sqrt are IEEE operations, compiled with no fast-math,
 no contraction into FMA, no builtin folding and no vectorisation (``vector_libm.FLAGS``); exp, log,
-expm1, sin, floor and pow are the C library's own functions, the ones Python's ``math`` and float
+expm1, sin, cos, floor and pow are the C library's own functions, the ones Python's ``math`` and float
 ``**`` call (``x ** y`` on floats is C ``pow`` for finite operands; Python's special cases agree with
 C99's).  Constants and module-level floats the function reads are written as hex floats (exact).
 Operands are evaluated left to right as in Python (through temporaries where a ``:=`` could be seen).
@@ -38,7 +38,7 @@ anywhere; ``if``/``elif``/``else``; ``for i in range(n)`` / ``range(a, b)`` with
 comparisons (also chained), ``and``/``or`` (on bools), ``x if c else y``, int/float/bool constants,
 names, module-level int/float/bool constants; calls of ``select``, ``logical_and``/``or``/``not``,
 ``any_``, ``all_`` (identity), ``is_scalar`` (true), ``sqrt``, ``exp``, ``log``, ``expm1``, ``sin``,
-``floor``, ``power``, ``sign``, ``abs``, of other dual functions (static C functions, one per
+``cos``, ``floor``, ``power``, ``sign``, ``abs``, of other dual functions (static C functions, one per
 argument types; recursion allowed) and of functions marked ``array_only`` (nan: a float form never
 reaches them).
 """
@@ -62,7 +62,8 @@ _loaded: Dict[str, ctypes.CDLL] = {}  # cached library path -> the library, for 
 D, L, B = "d", "l", "b"  # double, long (a Python int), bool (C int)
 _CTYPE = {D: "double", L: "long", B: "int"}
 _INIT = {D: "NAN", L: "0", B: "0"}
-_LIBM = {"sqrt": "sqrt", "exp": "exp", "log": "log", "expm1": "expm1", "sin": "sin", "floor": "floor"}
+_LIBM = {"sqrt": "sqrt", "exp": "exp", "log": "log", "expm1": "expm1", "sin": "sin", "cos": "cos",
+         "floor": "floor"}
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
 _CMPOPS = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
 

@@ -17,11 +17,11 @@ when the module is imported, and a traceback in it points at that source's own l
 
 Bit-identity for arrays: +, -, *, /, sqrt, floor and comparisons are IEEE operations, the same in
 numpy and in Python.  Transcendental functions are not: numpy's own SIMD code (AVX512F/AVX512_SKX)
-may differ from the C library's in the last bit.  ``sin``, ``exp``, ``log``, ``expm1``, ``power`` therefore
-use numpy only where numpy calls the C library too (no AVX512 on the machine), and otherwise the C
-library's own functions in a loop over the array (``fmus/common/vector_libm.py``, compiled on first
-use; not shipped in the FMUs), or, without a C compiler, Python's ``math`` mapped over the elements
-(exact, slower).  ``round9`` checks the rare case where numpy's
+may differ from the C library's in the last bit.  ``sin``, ``cos``, ``exp``, ``log``, ``expm1``,
+``power`` therefore use numpy only where numpy calls the C library too (no AVX512 on the machine),
+and otherwise the C library's own functions in a loop over the array (``fmus/common/vector_libm.py``,
+compiled on first use; not shipped in the FMUs), or, without a C compiler, Python's ``math`` mapped
+over the elements (exact, slower).  ``round9`` checks the rare case where numpy's
 ``rint(x * 1e9) / 1e9`` can differ from Python's correctly rounded ``round(x, 9)`` and falls back.
 """
 from __future__ import annotations
@@ -95,8 +95,8 @@ def _exact(fn, *args):
 
 
 def transcendental_path() -> str:
-    """How ``sin``, ``exp``, ``log``, ``expm1`` and ``power`` compute arrays here: ``numpy`` (its
-    kernels are the C library's), ``C loops`` (``vector_libm``) or ``math mapped: <why>``."""
+    """How ``sin``, ``cos``, ``exp``, ``log``, ``expm1`` and ``power`` compute arrays here: ``numpy``
+    (its kernels are the C library's), ``C loops`` (``vector_libm``) or ``math mapped: <why>``."""
     if _libm_ok():
         return "numpy"
     if _loops():
@@ -213,6 +213,12 @@ def sin(x):
     return _np().sin(x) if _libm_ok() else _exact(math.sin, x)
 
 
+def cos(x):
+    if type(x) is _float or type(x) is int:
+        return math.cos(x)
+    return _np().cos(x) if _libm_ok() else _exact(math.cos, x)
+
+
 def floor(x):
     return math.floor(x) if type(x) is _float or type(x) is int else _np().floor(x)
 
@@ -312,7 +318,7 @@ class quiet_numpy:
 _LAZY_CALLS = ("select", "logical_and", "logical_or", "logical_not", "any_", "all_")
 # primitives whose float path is a ``math`` function: the float form calls that function directly
 _MATH_CALLS = {"sqrt": math.sqrt, "exp": math.exp, "log": math.log, "expm1": math.expm1, "sin": math.sin,
-               "floor": math.floor}
+               "cos": math.cos, "floor": math.floor}
 
 
 class _Lazy(ast.NodeTransformer):
@@ -371,8 +377,8 @@ class _Lazy(ast.NodeTransformer):
 def float_form(fn):
     """``fn`` (a function or method written with this module's primitives) compiled for floats: the
     same source with the mask primitives read as lazy branches (see the module's docstring), the
-    ``math`` functions called directly for ``sqrt``, ``exp``, ``log``, ``expm1``, ``sin``, ``floor``,
-    ``x ** y`` for ``power(x, y)``, and for a call of a ``dual`` function (by its global name) that
+    ``math`` functions called directly for ``sqrt``, ``exp``, ``log``, ``expm1``, ``sin``, ``cos``,
+    ``floor``, ``x ** y`` for ``power(x, y)``, and for a call of a ``dual`` function (by its global name) that
     function's float form.
 
     For float arguments it returns what ``fn`` returns, bit for bit (the same operations on the

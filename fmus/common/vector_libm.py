@@ -1,6 +1,6 @@
-"""The C library's own ``sin``, ``exp``, ``log``, ``expm1`` and ``pow`` over numpy arrays, for the batch
-engine on machines where numpy's own SIMD kernels may differ from them in the last bit (AVX-512; see
-``fmus/common/elementwise.py``).
+"""The C library's own ``sin``, ``cos``, ``exp``, ``log``, ``expm1`` and ``pow`` over numpy arrays, for
+the batch engine on machines where numpy's own SIMD kernels may differ from them in the last bit
+(AVX-512; see ``fmus/common/elementwise.py``).
 
 ``native/vector_libm.c`` is a loop per function that calls the C library's function element by
 element: the same ``libm`` that Python's ``math`` module calls in this process, so the results are
@@ -38,7 +38,7 @@ FLAGS = ("-shared", "-fPIC", "-O2", "-fno-fast-math", "-ffp-contract=off", "-fno
          "-fno-tree-vectorize", "-fvisibility=hidden")
 LIBS = ("-lm",)
 CACHE_ENV = "WORM_COSIM_CACHE"
-_VERSION = 1  # vl_version() of the source this loader is written for
+_VERSION = 2  # vl_version() of the source this loader is written for
 
 _loops = None      # load()'s answer once made: a dict, or False
 _reason = ""       # why load() gave None
@@ -156,8 +156,8 @@ def _functions(lib) -> Dict[Callable, Callable]:
             pow_aa(_in(a), _in(b), byref(from_buffer(out)), c_size_t(a.size))
         return out
 
-    return {math.sin: unary("vl_sin"), math.exp: unary("vl_exp"), math.log: unary("vl_log"),
-            math.expm1: unary("vl_expm1"), math.pow: power}
+    return {math.sin: unary("vl_sin"), math.cos: unary("vl_cos"), math.exp: unary("vl_exp"),
+            math.log: unary("vl_log"), math.expm1: unary("vl_expm1"), math.pow: power}
 
 
 #: values the loaded loops must reproduce (``math``'s bits) before they are used
@@ -171,7 +171,7 @@ def _check(loops) -> str:
     import numpy as np
 
     xs = np.array(_PROBE)
-    cases = [(fn, (xs,), fn) for fn in (math.sin, math.exp, math.log, math.expm1)]
+    cases = [(fn, (xs,), fn) for fn in (math.sin, math.cos, math.exp, math.log, math.expm1)]
     cases += [(math.pow, (np.abs(xs), 1.37), lambda v: math.pow(abs(v), 1.37)),
               (math.pow, (1.37, xs), lambda v: math.pow(1.37, v)),
               (math.pow, (np.abs(xs), xs), lambda v: math.pow(abs(v), v))]

@@ -1,4 +1,4 @@
-/* The C library's own sin, exp, log, expm1 and pow over an array of doubles, for the batch engine
+/* The C library's own sin, cos, exp, log, expm1 and pow over an array of doubles, for the batch engine
  * (fmus/common/vector_libm.py loads this through ctypes).  Each loop calls the same libm function that
  * Python's math module calls, one element at a time, so the results are the C library's bit for bit
  * (numpy's own SIMD kernels may differ in the last bit).  Compiled without fast-math, with
@@ -15,6 +15,7 @@
     }
 
 VL_UNARY(vl_sin, sin)
+VL_UNARY(vl_cos, cos)
 VL_UNARY(vl_exp, exp)
 VL_UNARY(vl_log, log)
 VL_UNARY(vl_expm1, expm1)
@@ -35,4 +36,4 @@ VL_EXPORT void vl_scalar_pow(double x, const double *y, double *out, size_t n) {
 }
 
 /* the version of this interface (the loader checks it) */
-VL_EXPORT int vl_version(void) { return 1; }
+VL_EXPORT int vl_version(void) { return 2; }
