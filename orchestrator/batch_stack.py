@@ -20,6 +20,7 @@ from typing import List, Sequence
 import numpy as np
 
 from fmus.common import elementwise as ew
+from fmus.common import vector_libm
 
 _NUMBER = (float, int, bool)
 
@@ -65,94 +66,128 @@ class StackedRandom:
 
     ``gauss(mu, sigma)`` gives, element by element, what each generator's own ``gauss(mu, sigma)``
     gives and leaves each generator as that call would (its Mersenne Twister state, its
-    ``gauss_next``), with the arithmetic over the K points in numpy: CPython's ``random.Random.gauss``
-    (Box-Muller, two ``random()`` every other call, the second normal kept in ``gauss_next``)
-    ``x2pi = random() * TWOPI``, ``g2rad = sqrt(-2.0 * log(1.0 - random()))``, ``z = cos(x2pi) *
-    g2rad``, ``gauss_next = sin(x2pi) * g2rad``, ``mu + z * sigma``.  The draws stay each generator's
-    own; ``*``, ``-``, ``sqrt`` are IEEE operations; ``log``, ``cos``, ``sin`` are the C library's
-    (``fmus.common.elementwise``: numpy where its kernels are libm's, else ``vector_libm``'s C
-    loops).  Each generator's ``gauss_next`` is read on every call, so generators in different
-    phases (one drawn alone by a per-point fallback) are handled.  The generators' own ``gauss`` in
-    a loop instead (``vectorised`` False, ``reason`` says why): a generator that is not exactly a
-    ``random.Random``, the same generator twice, the C library's functions available only through
-    ``math`` mapped over the elements, or the numpy form not reproducing ``random.Random.gauss`` on a
-    probe (``_probe``; e.g. another Python's ``gauss``)."""
+    ``gauss_next``), with the arithmetic over the K points in arrays.  CPython's
+    ``random.Random.gauss`` (Box-Muller) returns the held ``gauss_next`` if there is one (and clears
+    it), else draws ``u1 = random()``, ``u2 = random()`` and computes ``x2pi = u1 * TWOPI``, ``g2rad =
+    sqrt(-2.0 * log(1.0 - u2))``, ``z = cos(x2pi) * g2rad`` and keeps ``gauss_next = sin(x2pi) *
+    g2rad``; it returns ``mu + z * sigma``.  Here the draws stay each generator's own (C calls, in
+    that order); the arithmetic of the generators that draw is one C loop (``vector_libm``'s
+    ``gauss_pairs``: the same IEEE operations and libm calls), or without the C loops numpy through
+    ``fmus.common.elementwise`` where its kernels are the C library's (``_pairs_elementwise``).
+    Each generator's ``gauss_next`` is read on every call, so generators in different phases (one
+    drawn alone by a per-point fallback) are handled; the common case, all in step, takes one path.
+
+    The generators' own ``gauss`` in a loop instead (``vectorised`` False, ``reason`` says why): fewer
+    than ``MIN_K`` generators (the loop is faster there), a generator that is not exactly a
+    ``random.Random``, the same generator twice, neither form
+    available (no C loops and numpy's kernels not libm's), or the form not reproducing
+    ``random.Random.gauss`` bit for bit and state for state on a probe (``_probe``; e.g. another
+    Python's ``gauss``)."""
 
     def __init__(self, generators):
         self.generators = list(generators)
-        self.reason = _vectorise_reason(self.generators)
+        self._pairs, self.reason = _choose(self.generators)
+        if self._pairs is not None and len(self.generators) < MIN_K:
+            self.reason = f"fewer than {MIN_K} generators (their own gauss in a loop is faster)"
         self.vectorised = not self.reason
+        self._wrote = self._held = None  # the gauss_next floats written last, as written and as an array
 
     def gauss(self, mu, sigma):
         gens = self.generators
         if not self.vectorised:
             return np.array([g.gauss(mu, sigma) for g in gens])
         held = list(map(_GAUSS_NEXT, gens))
-        if held.count(None) == len(held):  # every generator draws (every other call, in step)
-            z, nxt = _box_muller(gens)
-            any(map(setattr, gens, repeat("gauss_next"), nxt.tolist()))  # setattr gives None
-        else:
-            any(map(setattr, gens, repeat("gauss_next"), repeat(None, len(gens))))
+        if held.count(None) == len(held):  # all in step, every generator draws (every other call)
+            z, nxt = self._pairs(gens)
+            self._wrote, self._held = nxt.tolist(), nxt
+            any(map(setattr, gens, repeat("gauss_next"), self._wrote))  # (setattr gives None)
+            return mu + z * sigma
+        any(map(setattr, gens, repeat("gauss_next"), repeat(None, len(gens))))
+        if None not in held:  # all in step, every generator returns the normal it holds
+            z = self._held if self._wrote is not None and all(map(operator.is_, held, self._wrote)) \
+                else np.array(held)
+        else:  # different phases: those without a held normal draw
             fresh = [g for g, h in zip(gens, held) if h is None]
-            if fresh:  # generators in different phases: those without a held normal draw
-                zf, nxt = _box_muller(fresh)
-                any(map(setattr, fresh, repeat("gauss_next"), nxt.tolist()))
-                zf = iter(zf.tolist())
-                held = [next(zf) if h is None else h for h in held]
-            z = np.array(held)
+            zf, nxt = self._pairs(fresh)
+            any(map(setattr, fresh, repeat("gauss_next"), nxt.tolist()))
+            zf = iter(zf.tolist())
+            z = np.array([next(zf) if h is None else h for h in held])
+        self._wrote = self._held = None
         return mu + z * sigma
 
 
+#: below this many generators their own ``gauss`` in a loop is faster (bench/bench_stacked_random.py)
+MIN_K = 16
 _GAUSS_NEXT = operator.attrgetter("gauss_next")
 _RANDOM = random.Random.random  # the C method: map(_RANDOM, gens) draws once from each
 _TWOPI = 2.0 * math.pi  # random.TWOPI
 
 
-def _box_muller(gens):
-    """(z, gauss_next) of CPython's ``gauss`` for generators that hold no normal: draws two
-    ``random()`` from each, in its order."""
-    x2pi = np.fromiter(map(_RANDOM, gens), float, len(gens)) * _TWOPI
-    g2rad = np.sqrt(-2.0 * ew.log(1.0 - np.fromiter(map(_RANDOM, gens), float, len(gens))))
+def _draws(gens):
+    """(u1, u2): two ``random()`` from each generator, in its order."""
+    n = len(gens)
+    return np.fromiter(map(_RANDOM, gens), float, n), np.fromiter(map(_RANDOM, gens), float, n)
+
+
+def _pairs_c(gens):
+    """(z, gauss_next) of CPython's ``gauss`` for generators that hold no normal: their draws, the
+    arithmetic in one C loop (``vector_libm.gauss_pairs``)."""
+    u1, u2 = _draws(gens)
+    return vector_libm.gauss_pairs(u1, u2, _TWOPI)
+
+
+def _pairs_elementwise(gens):
+    """(z, gauss_next) as ``_pairs_c``, the arithmetic in numpy (``log``, ``cos``, ``sin`` through
+    ``elementwise``: the C library's)."""
+    u1, u2 = _draws(gens)
+    x2pi = u1 * _TWOPI
+    g2rad = np.sqrt(-2.0 * ew.log(1.0 - u2))
     return ew.cos(x2pi) * g2rad, ew.sin(x2pi) * g2rad
 
 
-_probed = None  # '' once the numpy form reproduced random.Random.gauss, else why not
+_probed = {}  # form -> '' once it reproduced random.Random.gauss, else why not
 
 
-def _probe() -> str:
-    """'' if ``StackedRandom``'s numpy form gives ``random.Random.gauss``'s bits and states on a few
-    generators (more than ``elementwise._C_MIN``, so through the C loops), else what differs."""
-    global _probed
-    if _probed is None:
+def _probe(pairs) -> str:
+    """'' if ``StackedRandom`` with the form ``pairs`` gives ``random.Random.gauss``'s bits and leaves
+    the generators in its states, on a few generators (more than ``elementwise._C_MIN``, so through
+    its C loops too) in two phases, else what differs."""
+    if pairs not in _probed:
         seeds = range(3, 3 + 2 * ew._C_MIN)
-        ref = [random.Random(s) for s in seeds]
-        ref[0].gauss()  # one in the other phase
-        mine = [random.Random(s) for s in seeds]
-        mine[0].gauss()
+        ref, mine = [random.Random(s) for s in seeds], [random.Random(s) for s in seeds]
         stacked = StackedRandom.__new__(StackedRandom)
-        stacked.generators, stacked.vectorised, stacked.reason = mine, True, ""
-        _probed = ""
-        for mu, sigma in ((0.0, 1.0), (101325.0, 35.0), (-2.5, 1e-3)):
+        stacked.generators, stacked._pairs, stacked.vectorised, stacked.reason = mine, pairs, True, ""
+        stacked._wrote = stacked._held = None
+        why = ""
+        for k, (mu, sigma) in enumerate(((0.0, 1.0), (101325.0, 35.0), (-2.5, 1e-3), (0.0, 1.0), (1.0, 2.0))):
+            if k == 2:  # one generator drawn alone: the phases differ
+                ref[1].gauss()
+                mine[1].gauss()
             want = [g.gauss(mu, sigma) for g in ref]
             got = stacked.gauss(mu, sigma).tolist()
             if [v.hex() for v in got] != [v.hex() for v in want]:
-                _probed = f"the numpy form gives {got[:2]}..., random.Random.gauss {want[:2]}..."
+                why = f"{pairs.__name__} gives {got[:2]}..., random.Random.gauss {want[:2]}..."
                 break
-        if not _probed and [g.getstate() for g in mine] != [g.getstate() for g in ref]:
-            _probed = "the numpy form leaves the generators in other states than random.Random.gauss"
-    return _probed
+        if not why and [g.getstate() for g in mine] != [g.getstate() for g in ref]:
+            why = f"{pairs.__name__} leaves the generators in other states than random.Random.gauss"
+        _probed[pairs] = why
+    return _probed[pairs]
 
 
-def _vectorise_reason(gens) -> str:
-    """'' if ``StackedRandom.gauss`` may use the numpy form for these generators, else why not."""
+def _choose(gens):
+    """(the form of the arithmetic, '') for ``StackedRandom.gauss``, or (None, why not)."""
     if not all(type(g) is random.Random for g in gens):
-        return "a generator is not a random.Random"
+        return None, "a generator is not a random.Random"
     if len({id(g) for g in gens}) != len(gens):
-        return "the same generator twice"
-    path = ew.transcendental_path()
-    if path.startswith("math mapped"):
-        return f"log/sin/cos would be {path}"
-    return _probe()
+        return None, "the same generator twice"
+    if vector_libm.load():
+        pairs = _pairs_c
+    elif ew.transcendental_path() == "numpy":
+        pairs = _pairs_elementwise
+    else:
+        return None, f"no C loops ({vector_libm.reason()}) and numpy's kernels are not the C library's"
+    why = _probe(pairs)
+    return (None, why) if why else (pairs, "")
 
 
 def stack(models: List):

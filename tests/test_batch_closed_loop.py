@@ -216,3 +216,4 @@ def test_elementwise_rounding_and_transcendentals_on_arrays_equal_pythons(monkey
         assert ew.log(ps).tolist() == [math.log(p) for p in ps]
         assert ew.expm1(-1e-3 / ps).tolist() == [math.expm1(-1e-3 / p) for p in ps]
         assert ew.sin(ps).tolist() == [math.sin(p) for p in ps]
+        assert ew.cos(ps).tolist() == [math.cos(p) for p in ps]

@@ -17,7 +17,8 @@ import pytest
 
 from fmus.common import c_form, native, vector_libm
 from fmus.common import elementwise as ew
-from fmus.common.elementwise import all_, any_, array_only, dual, errors_ignored, logical_and, select, sqrt
+from fmus.common.elementwise import (all_, any_, array_only, cos, dual, errors_ignored, log, logical_and, select, sin,
+                                     sqrt)
 from fmus.pneumatics import model as M
 
 pytestmark = pytest.mark.skipif(native.find_compiler() is None, reason="no C compiler")
@@ -209,6 +210,19 @@ def test_tuple_returns_and_walrus_and_chained_comparisons():
     assert _same(_pair, _kernel(_pair), [x, y]) == K
     branches = _lines_of(_mixed, (ast.Return, ast.AugAssign))
     assert _same(_mixed, _kernel(_mixed), [x, y, z], branches=branches) > K // 2
+
+
+@dual
+def _box_muller(u1, u2):
+    x2pi = u1 * 6.283185307179586
+    g2rad = sqrt(-2.0 * log(1.0 - u2))
+    return cos(x2pi) * g2rad, sin(x2pi) * g2rad
+
+
+def test_libm_calls_cos_sin_log():
+    rng = np.random.default_rng(8)
+    u1, u2 = rng.uniform(0.0, 1.0, K), rng.uniform(0.0, 1.0, K)
+    assert _same(_box_muller, _kernel(_box_muller), [u1, u2]) == K
 
 
 def test_int_loops_with_break():

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from fmus.common import elementwise as ew
-from fmus.common.elementwise import (any_, errors_ignored, exp, expm1, float_form, floor, log, logical_and,
+from fmus.common.elementwise import (any_, cos, errors_ignored, exp, expm1, float_form, floor, log, logical_and,
                                      logical_not, logical_or, power, select, sin, sqrt)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,12 +63,12 @@ def test_float_form_has_no_primitive_calls_left():
 
 
 def _transcendental(x, y):
-    return power(x, y) + exp(-x) + log(x) + expm1(y) + sin(x) + floor(y * 10.0)
+    return power(x, y) + exp(-x) + log(x) + expm1(y) + sin(x) + cos(y) + floor(y * 10.0)
 
 
 def test_math_primitives_become_math_calls_and_pow():
     f = float_form(_transcendental)
-    assert not set(f.__code__.co_names) & {"power", "exp", "log", "expm1", "sin", "floor"}, f.__code__.co_names
+    assert not set(f.__code__.co_names) & {"power", "exp", "log", "expm1", "sin", "cos", "floor"}, f.__code__.co_names
     rng = np.random.default_rng(5)
     for x, y in zip(rng.uniform(0.1, 5.0, 200).tolist(), rng.uniform(-2.0, 2.0, 200).tolist()):
         assert f(x, y).hex() == _transcendental(x, y).hex()

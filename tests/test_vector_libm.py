@@ -1,4 +1,4 @@
-"""``fmus/common/vector_libm.py``: the C library's sin/exp/log/expm1/pow looped over numpy arrays.
+"""``fmus/common/vector_libm.py``: the C library's sin/cos/exp/log/expm1/pow looped over numpy arrays.
 
 The loops must give ``math``'s bits (the FMUs' float path) on every element where ``math`` gives a
 number; ``elementwise`` must use them for arrays when numpy's own kernels are not exact (forced here,
@@ -72,7 +72,7 @@ def raw():
     return vector_libm._functions(ctypes.CDLL(str(vector_libm.build())))
 
 
-@pytest.mark.parametrize("fn", [math.sin, math.exp, math.log, math.expm1], ids=lambda f: f.__name__)
+@pytest.mark.parametrize("fn", [math.sin, math.cos, math.exp, math.log, math.expm1], ids=lambda f: f.__name__)
 def test_unary_loops_equal_math_bit_for_bit(raw, fn):
     x = _values()
     got = raw[fn](x)
@@ -116,6 +116,26 @@ def test_pow_loops_equal_math_bit_for_bit(raw):
     assert float(power(np.array(2.0), np.array(0.5))) == math.pow(2.0, 0.5)
 
 
+def test_gauss_pairs_equal_python_gauss_arithmetic_bit_for_bit(raw):
+    """``vl_gauss_pairs``: CPython's ``random.gauss`` arithmetic from the two draws, operation for
+    operation (the draws: every double ``random()`` can give is a multiple of 2**-53 in [0, 1))."""
+    rng = np.random.default_rng(7)
+    ulp = 2.0 ** -53
+    u1 = np.concatenate([rng.integers(0, 2 ** 53, 20000) * ulp, [0.0, ulp, 0.25, 0.5, 0.75, 1.0 - ulp]])
+    u2 = np.concatenate([rng.integers(0, 2 ** 53, 20000) * ulp, [1.0 - ulp, 0.0, ulp, 0.5, 0.999, 1e-300]])
+    twopi = 2.0 * math.pi
+    z, nxt = raw["gauss_pairs"](u1, u2, twopi)
+    want_z, want_next = [], []
+    for a, b in zip(u1.tolist(), u2.tolist()):
+        x2pi = a * twopi
+        g2rad = math.sqrt(-2.0 * math.log(1.0 - b))
+        want_z.append(math.cos(x2pi) * g2rad)
+        want_next.append(math.sin(x2pi) * g2rad)
+    _assert_bits(z.tolist(), want_z, [u1.tolist(), u2.tolist()], "gauss_pairs z")
+    _assert_bits(nxt.tolist(), want_next, [u1.tolist(), u2.tolist()], "gauss_pairs gauss_next")
+    assert [v.size for v in raw["gauss_pairs"](np.empty(0), np.empty(0), twopi)] == [0, 0]
+
+
 def test_the_loops_call_the_c_library_not_a_vector_variant():
     nm = shutil.which("nm")
     if nm is None:
@@ -123,8 +143,8 @@ def test_the_loops_call_the_c_library_not_a_vector_variant():
     out = subprocess.run([nm, "-D", "--undefined-only", str(vector_libm.build())], capture_output=True,
                          text=True, check=True).stdout
     called = {line.split()[-1].split("@")[0] for line in out.splitlines() if line.strip()}
-    assert {"sin", "exp", "log", "expm1", "pow"} <= called, out
-    assert not any(s.startswith("_ZGV") or s.endswith("f") and s[:-1] in ("sin", "exp", "log", "expm1", "pow")
+    assert {"sin", "cos", "exp", "log", "expm1", "pow", "sqrt"} <= called, out
+    assert not any(s.startswith("_ZGV") or s.endswith("f") and s[:-1] in ("sin", "cos", "exp", "log", "expm1", "pow")
                    for s in called), out  # libmvec's _ZGV* variants, or float versions
 
 
@@ -138,10 +158,10 @@ def test_elementwise_uses_the_c_loops_for_arrays(monkeypatch):
     monkeypatch.setattr(ew, "_mapped", lambda fn, *a: calls.append(fn) or real(fn, *a))
     x = np.linspace(0.1, 20.0, 500)
     y = np.linspace(-2.0, 2.0, 500)
-    results = {"sin": ew.sin(x), "exp": ew.exp(x), "log": ew.log(x), "expm1": ew.expm1(x),
+    results = {"sin": ew.sin(x), "cos": ew.cos(x), "exp": ew.exp(x), "log": ew.log(x), "expm1": ew.expm1(x),
                "pow": ew.power(x, 1.3), "pow2": ew.power(x, y), "pow3": ew.power(1.7, y)}
     assert calls == []
-    want = {"sin": [math.sin(v) for v in x.tolist()], "exp": [math.exp(v) for v in x.tolist()],
+    want = {"sin": [math.sin(v) for v in x.tolist()], "cos": [math.cos(v) for v in x.tolist()], "exp": [math.exp(v) for v in x.tolist()],
             "log": [math.log(v) for v in x.tolist()], "expm1": [math.expm1(v) for v in x.tolist()],
             "pow": [v ** 1.3 for v in x.tolist()], "pow2": [p ** q for p, q in zip(x.tolist(), y.tolist())],
             "pow3": [1.7 ** q for q in y.tolist()]}

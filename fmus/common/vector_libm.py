@@ -13,9 +13,10 @@ hash of the source, the flags and the compiler.  The file is written under a tem
 renamed, so sweep workers compiling at once do not see each other's half-written files.
 ``worm-cosim build`` builds it too.
 
-``load()`` gives the loops (a dict from the ``math`` function to its array function), or None if
-there is no compiler, the compile fails, or the loaded loops do not reproduce ``math`` on a few test
-values; ``reason()`` then says why, and the batch engine maps ``math`` over the elements instead
+``load()`` gives the loops (a dict from the ``math`` function to its array function, and
+``"gauss_pairs"``: CPython's ``random.gauss`` arithmetic from the draws, for the batch engine's
+sensor noise, ``orchestrator/batch_stack.py``), or None if there is no compiler, the compile fails,
+or the loaded loops do not reproduce ``math`` on a few test values; ``reason()`` then says why, and the batch engine maps ``math`` over the elements instead
 (exact, slower).  Not shipped in the FMUs (which step floats only); standard library and numpy.
 """
 from __future__ import annotations
@@ -156,8 +157,30 @@ def _functions(lib) -> Dict[Callable, Callable]:
             pow_aa(_in(a), _in(b), byref(from_buffer(out)), c_size_t(a.size))
         return out
 
+    pairs = lib.vl_gauss_pairs
+    pairs.restype = None
+
+    def gauss_pairs(u1, u2, twopi):
+        """CPython's ``gauss`` from each generator's two draws ``u1``, ``u2`` (float64 arrays of one
+        length): the arrays (z, gauss_next), see ``vl_gauss_pairs``."""
+        a, b = asarray(u1, dtype=float, order="C"), asarray(u2, dtype=float, order="C")
+        z, nxt = empty(a.shape), empty(a.shape)
+        if a.size:
+            pairs(_in(a), _in(b), c_double(twopi), byref(from_buffer(z)), byref(from_buffer(nxt)),
+                  c_size_t(a.size))
+        return z, nxt
+
     return {math.sin: unary("vl_sin"), math.cos: unary("vl_cos"), math.exp: unary("vl_exp"),
-            math.log: unary("vl_log"), math.expm1: unary("vl_expm1"), math.pow: power}
+            math.log: unary("vl_log"), math.expm1: unary("vl_expm1"), math.pow: power,
+            "gauss_pairs": gauss_pairs}
+
+
+def gauss_pairs(u1, u2, twopi):
+    """CPython's ``random.Random.gauss`` for generators that hold no normal, from their two draws
+    (``random()``, in order) ``u1``, ``u2``: ``x2pi = u1 * twopi``, ``g2rad = sqrt(-2.0 * log(1.0 -
+    u2))``, the arrays (``cos(x2pi) * g2rad``, ``sin(x2pi) * g2rad``) (the normals returned, the
+    generators' ``gauss_next``), in one C loop.  ``load()`` must have given the loops."""
+    return (_loops or load())["gauss_pairs"](u1, u2, twopi)
 
 
 #: values the loaded loops must reproduce (``math``'s bits) before they are used
@@ -175,6 +198,14 @@ def _check(loops) -> str:
     cases += [(math.pow, (np.abs(xs), 1.37), lambda v: math.pow(abs(v), 1.37)),
               (math.pow, (1.37, xs), lambda v: math.pow(1.37, v)),
               (math.pow, (np.abs(xs), xs), lambda v: math.pow(abs(v), v))]
+    u = xs[(xs >= 0.0) & (xs < 1.0)]
+    u = np.concatenate([u, [1.0 - 2.0 ** -53, 0.25, 0.75, 0.999]])
+    z, nxt = loops["gauss_pairs"](u, u[::-1].copy(), 2.0 * math.pi)
+    for u1, u2, g, h in zip(u.tolist(), u[::-1].tolist(), z.tolist(), nxt.tolist()):
+        x2pi = u1 * (2.0 * math.pi)
+        g2rad = math.sqrt(-2.0 * math.log(1.0 - u2))
+        if (g.hex(), h.hex()) != ((math.cos(x2pi) * g2rad).hex(), (math.sin(x2pi) * g2rad).hex()):
+            return f"vl_gauss_pairs gives {g!r}, {h!r} for {u1!r}, {u2!r}, math gives other bits"
     for fn, args, ref in cases:
         got = loops[fn](*args)
         for v, g in zip(_PROBE, got.tolist()):
