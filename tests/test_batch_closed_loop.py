@@ -135,7 +135,7 @@ SURFACE = '[components.worm_dynamics.parameters]\nsurface_boundary = 0.002\nsurf
 
 
 @pytest.mark.parametrize("pwm,body", [("averaged", ""), ("averaged", SURFACE), ("resolved", SURFACE)])
-def test_closed_loop_batch_sweep_equals_the_fmu_binaries_point_for_point(fmu_dir, tmp_path, pwm, body):
+def test_closed_loop_batch_sweep_equals_the_fmu_binaries_point_for_point(fmu_dir, tmp_path, pwm, body, monkeypatch):
     from orchestrator.batch import eligible, run_batch
     from orchestrator.scenario import load_scenario
     from orchestrator.sweep import run_sweep
@@ -155,6 +155,21 @@ def test_closed_loop_batch_sweep_equals_the_fmu_binaries_point_for_point(fmu_dir
             "controller.p_ref_central_2": "2.6 psi", "controller.p_ref_central_3": "2.6 psi"}]
     got = run_batch(sc, pts, list(FINALS), None, fmu_dir)[0]
     assert {c: repr(got[c]) for c in FINALS} == {c: fmu[1][c] for c in FINALS}
+    # the sensor noise of all four points in arrays (StackedRandom's vectorised gauss, which the
+    # engine takes from MIN_K points on): the same bits as the FMUs' own generators
+    import orchestrator.batch_stack as bs
+
+    calls = []
+    real = bs._pairs_c
+    monkeypatch.setattr(bs, "MIN_K", 1)
+    monkeypatch.setattr(bs, "_pairs_c", lambda gens: calls.append(len(gens)) or real(gens))
+    pts = [{"controller.protrusion_time": pt, "controller.stance_time": st, "controller.p_ref_central_2": pc,
+            "controller.p_ref_central_3": pc}
+           for pt, st, pc in zip((1.6, 0.35, 0.5, 0.25), (2.4, 0.5, 0.45, 0.6), ("3 psi", "2.6 psi", "3.2 psi", "3 psi"))]
+    got = run_batch(sc, pts, list(FINALS), None, fmu_dir)
+    assert calls.count(4) > 1000, calls[:9]  # the vectorised form, all four in step (after its probe)
+    for i, row in enumerate(got):
+        assert {c: repr(row[c]) for c in FINALS} == {c: fmu[i][c] for c in FINALS}, i
 
 
 def test_eligible_says_what_is_covered_and_refuses_the_rest_with_the_reason(fmu_dir, tmp_path):
