@@ -85,14 +85,16 @@ def test_gauss_equals_each_generators_own_gauss_and_leaves_its_state(pairs, seed
 @pytest.mark.parametrize("pairs", FORMS, ids=lambda f: f.__name__)
 def test_gauss_in_every_mix_of_phases(pairs):
     """Every generator's phase chosen at random before each call (its gauss_next held or not), also
-    all held and none held: the state each generator's own gauss would leave."""
+    all held and none held, and one generator drawn twice (in step again, but holding another normal
+    than the one the stacked object wrote): the state each generator's own gauss would leave."""
     k = 24
     ref, stacked, mine = _pair(range(k), pairs)
     rng = random.Random(9)
     for n in range(300):
-        mode = n % 4
+        mode = n % 5
         for j in range(k):
-            if mode == 0 or (mode == 1 and rng.random() < 0.5) or (mode == 2 and j == n % k):
+            draws = 1 if mode == 0 or (mode == 1 and rng.random() < 0.5) or (mode == 2 and j == n % k) else 0
+            for _ in range(2 if mode == 3 and j == n % k else draws):
                 ref[j].gauss()
                 mine[j].gauss()
         want = [g.gauss(0.5, 3.0) for g in ref]
@@ -116,6 +118,21 @@ def test_seeded_with_setstate_and_reseeded_generators():
             mine[5].setstate(state)
         want = [g.gauss(0.0, 1.0) for g in ref]
         _same_bits(stacked.gauss(0.0, 1.0), want, n)
+    assert [g.getstate() for g in mine] == [g.getstate() for g in ref]
+
+
+@pytest.mark.parametrize("pairs", FORMS, ids=lambda f: f.__name__)
+def test_a_generator_drawn_twice_between_two_calls_holds_another_normal(pairs):
+    """After a call in which all drew, one generator drawn twice alone (its held normal returned,
+    a new pair drawn): all hold a normal again, but that one holds another than the one written."""
+    k = 20
+    ref, stacked, mine = _pair(range(k), pairs)
+    for n in range(40):
+        _same_bits(stacked.gauss(0.0, 1.0), [g.gauss(0.0, 1.0) for g in ref], n)
+        if n % 2 == 0:  # all hold a normal now
+            j = n % k
+            for g in (ref[j], mine[j], ref[j], mine[j]):
+                g.gauss()
     assert [g.getstate() for g in mine] == [g.getstate() for g in ref]
 
 
