@@ -79,10 +79,10 @@ class StackedRandom:
 
     The generators' own ``gauss`` in a loop instead (``vectorised`` False, ``reason`` says why): fewer
     than ``MIN_K`` generators (the loop is faster there), a generator that is not exactly a
-    ``random.Random``, the same generator twice, neither form
-    available (no C loops and numpy's kernels not libm's), or the form not reproducing
-    ``random.Random.gauss`` bit for bit and state for state on a probe (``_probe``; e.g. another
-    Python's ``gauss``)."""
+    ``random.Random``, the same generator twice, neither form available (no C loops and numpy's
+    kernels not libm's), or the form not reproducing ``random.Random.gauss`` bit for bit and state
+    for state on a probe (``_probe``; e.g. another Python's ``gauss``).  ``generators`` is decided on
+    at construction: do not replace it."""
 
     def __init__(self, generators):
         self.generators = list(generators)
