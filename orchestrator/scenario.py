@@ -278,8 +278,9 @@ def _apply_overrides_into(raw: dict, overrides: Mapping[str, object]) -> dict:
             continue
         comps = raw.get("components", {})
         if not isinstance(comps, dict) or head not in comps:
-            raise ScenarioError(f"override {key!r}: no component {head!r}"
-                                f"{_close(head, comps if isinstance(comps, dict) else ())}")
+            names = list(comps) if isinstance(comps, dict) else []
+            raise ScenarioError(f"--set {key}={value}: no component {head!r}{_close(head, names)}; the scenario's "
+                                f"components: {', '.join(names) or 'none'} (or simulation.KEY)")
         if not isinstance(comps[head], dict) or not isinstance(comps[head].setdefault("parameters", {}), dict):
             raise ScenarioError(f"override {key!r}: components.{head} is not a table with parameters")
         comps[head]["parameters"][name] = value

@@ -169,6 +169,9 @@ CASES = {
     "phi inf": (["--set", "controller.phi=inf"], "controller.phi"),
     "int wraps": (["--set", "controller.mode=99999999999"], "32 bits"),
     "sim set blames --set": (["--set", "simulation.algorithm=jacobu"], "--set simulation.algorithm=jacobu:"),
+    "unknown component lists the components": (
+        ["--set", "nosuch.k=1"],
+        "--set nosuch.k=1: no component 'nosuch'; the scenario's components: controller, worm_dynamics"),
 }
 
 
