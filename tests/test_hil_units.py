@@ -84,18 +84,52 @@ def test_hil_gait_config(cfg):
     ({"safety.disagree_tolerance": "0 psi"}, "[hil.safety] disagree_tolerance", "must be > 0"),
     ({"safety.fill_rise": "0.03 V"}, "[hil.safety] fill_rise", "expected Pa"),
 ])
-def test_config_errors_name_file_and_key(scenario, override, key, words):
+def test_config_errors_name_the_flag_and_key(scenario, override, key, words):
+    """Each value given as an override (``--set hil.KEY=VALUE``): the error blames that flag, not the file."""
     with pytest.raises(ScenarioError) as e:
         parse_hil(scenario, override)
     msg = str(e.value)
-    assert str(SCENARIO) in msg and key in msg and words in msg, msg
+    assert any(msg.startswith(f"--set hil.{k}={v}: ") for k, v in override.items()), msg
+    assert key in msg and words in msg and str(SCENARIO) not in msg, msg
 
 
-def test_config_error_line_number(scenario):
+def _edited_copy(tmp_path, old, new, fmu_dir):
+    """hil_gait.toml with one line edited, as a file of its own (its extends made absolute)."""
+    text = SCENARIO.read_text().replace('extends = "paper_experiment.toml"',
+                                        f'extends = "{SCENARIO.parent / "paper_experiment.toml"}"')
+    assert old in text
+    path = tmp_path / "hil_edit.toml"
+    path.write_text(text.replace(old, new, 1))
+    return path, load_scenario(path, fmu_dir=fmu_dir)
+
+
+def test_config_error_names_the_file_and_line(tmp_path, fmu_dir):
+    path, sc = _edited_copy(tmp_path, 'channel = "Dev1/ctr0"', 'channel = "Dev1/ctrX"', fmu_dir)
     with pytest.raises(ScenarioError) as e:
-        parse_hil(scenario, {"valves.rear.channel": "Dev1/ctrX"})
-    line = int(str(e.value).split(":")[1])
-    assert 'channel = "Dev1/ctr0"' in SCENARIO.read_text().splitlines()[line - 1]
+        parse_hil(sc)
+    msg = str(e.value)
+    assert msg.startswith(f"{path}:") and "[hil.valves.rear] channel" in msg, msg
+    line = int(msg[len(str(path)) + 1:].split(":")[0])
+    assert 'channel = "Dev1/ctrX"' in path.read_text().splitlines()[line - 1]
+
+
+def test_a_key_typo_given_by_set_blames_the_flag_and_suggests_the_key(scenario, tmp_path, fmu_dir, capsys):
+    """`--set hil.timing.clok=1`: the flag and the key named, the close match offered; no file line."""
+    from orchestrator.cli import main
+
+    with pytest.raises(ScenarioError) as e:
+        parse_hil(scenario, {"timing.clok": 1})
+    assert str(e.value).startswith("--set hil.timing.clok=1: [hil.timing] clok: unknown key (did you mean 'clock'?)")
+    rc = main(["hil", str(SCENARIO), "--out", str(tmp_path / "o"), "--fmu-dir", str(fmu_dir),
+               "--set", "hil.timing.clok=1"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1, err
+    assert "--set hil.timing.clok=1: [hil.timing] clok: unknown key (did you mean 'clock'?)" in err
+    assert str(SCENARIO) not in err
+    # the same typo in the file blames the file's line
+    path, sc = _edited_copy(tmp_path, 'spin = ', 'spn = ', fmu_dir)
+    with pytest.raises(ScenarioError, match=r"hil_edit.toml:\d+: \[hil.timing\] spn: unknown key \(did you mean 'spin'"):
+        parse_hil(sc)
 
 
 def test_no_hil_section(fmu_dir):
@@ -362,7 +396,8 @@ def test_p_limit_is_required(scenario):
     with pytest.raises(ScenarioError) as e:
         parse_hil(scenario, {"safety.p_limit": {"rear": "2 psi", "central": "4 psi"}})
     msg = str(e.value)
-    assert "[hil.safety] p_limit" in msg and "no limit for sensor front" in msg and str(SCENARIO) in msg
+    assert "[hil.safety] p_limit" in msg and "no limit for sensor front" in msg
+    assert msg.startswith("--set hil.safety.p_limit=")  # the value came from the override: blame it
 
 
 def test_latch_persisted_by_default(scenario):

@@ -320,11 +320,23 @@ def _close(word, options) -> str:
 class _Ctx:
     """Error reporting for one scenario file: names the file, the line and the key."""
 
-    def __init__(self, path: Optional[Path], text: str):
+    def __init__(self, path: Optional[Path], text: str, overrides: Optional[Dict[str, object]] = None):
         from ..scenario import _Lines
 
         self.path = path
         self.lines = _Lines(text) if text else None
+        self.overrides = dict(overrides or {})   # "timing.clock" -> value: given by --set hil.timing.clock=...
+
+    def _flag(self, table: str, key: Optional[str]) -> Optional[str]:
+        """The ``--set hil.KEY=VALUE`` that gave ``[table] key`` (a key under it, or a table above it)."""
+        full = f"{table}.{key}" if key else table
+        rel = full[len("hil."):] if full.startswith("hil.") else ("" if full == "hil" else None)
+        if not rel:
+            return None
+        for k, v in self.overrides.items():
+            if k == rel or k.startswith(rel + ".") or rel.startswith(k + "."):
+                return f"--set hil.{k}={v}"
+        return None
 
     def line(self, table: str, key: Optional[str] = None) -> Optional[int]:
         if self.lines is None:
@@ -333,6 +345,9 @@ class _Ctx:
 
     def error(self, table: str, key: Optional[str], message: str) -> ScenarioError:
         where = f"[{table}] {key}" if key else f"[{table}]"
+        flag = self._flag(table, key)
+        if flag is not None:   # the value came from the command line: blame the flag, not the file's line
+            return ScenarioError(f"{where}: {message}", flag)
         return ScenarioError(f"{where}: {message}", self.path, self.line(table, key))
 
     def keys(self, table: str, raw: dict, known: Sequence[str]) -> None:
@@ -412,10 +427,10 @@ def apply_hil_overrides(raw: dict, overrides: Dict[str, object]) -> dict:
     for key, value in (overrides or {}).items():
         parts = key.split(".")
         d = raw
-        for p in parts[:-1]:
+        for i, p in enumerate(parts[:-1]):
             d = d.setdefault(p, {})
             if not isinstance(d, dict):
-                raise ScenarioError(f"override hil.{key}: hil.{p} is not a table")
+                raise ScenarioError(f"--set hil.{key}={value}: hil.{'.'.join(parts[:i + 1])} is not a table")
         d[parts[-1]] = value
     return raw
 
@@ -424,7 +439,7 @@ def parse_hil(scenario, overrides: Optional[Dict[str, object]] = None) -> HilCon
     """Check the ``[hil]`` section of a loaded scenario against its components and connections."""
     path = scenario.path
     text = Path(path).read_text() if path and Path(path).is_file() else ""
-    ctx = _Ctx(path, text)
+    ctx = _Ctx(path, text, overrides)
     raw = apply_hil_overrides(dict(scenario.hil or {}), overrides or {})
     if not raw:
         raise ScenarioError("no [hil] section: `worm-cosim hil` needs [hil] with plant, [hil.sensors.*] and "
