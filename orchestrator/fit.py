@@ -357,7 +357,8 @@ def run_fit(source, data_path, out_dir, params: Sequence[FitParam] = (), overrid
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     try:
-        summary["plots"] = [str(p) for p in plot_residuals(out, t_data, Y, best, cols, scales)]
+        summary["plots"] = [str(p) for p in plot_residuals(out, t_data, Y, best, cols, scales,
+                                                           column_units(base, cols))]
     except Exception as exc:  # keep the estimates whatever the plot does
         summary["plot_error"] = f"{type(exc).__name__}: {exc}"
     write_summary(out / "fit.json", summary)
@@ -371,12 +372,29 @@ class _Budget(Exception):
     pass
 
 
-def plot_residuals(out: Path, t, Y, model, cols, scales) -> List[Path]:
+def column_units(scenario, cols) -> List[Optional[str]]:
+    """Each column's unit as its FMU declares it (SI: pressures in Pa, lengths in m), None if undeclared."""
+    out = []
+    for c in cols:
+        comp, _, var = c.partition(".")
+        v = scenario.components[comp].info.variables.get(var) if comp in scenario.components else None
+        out.append(v.unit if v is not None and v.unit else None)
+    return out
+
+
+def _in(unit: Optional[str]) -> str:
+    return f"[{unit}]" if unit else "[no unit declared]"
+
+
+def residual_figure(t, Y, model, cols, scales, units: Optional[Sequence[Optional[str]]] = None):
+    """The figure of ``residuals.png``: per column the data, the fitted model and the residual
+    (model - data) against time, each axis with its unit, and the histogram of the scaled residuals."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    units = list(units) if units is not None else [None] * len(cols)
     fig, axes = plt.subplots(len(cols), 2, figsize=(10, 2.4 * len(cols)), squeeze=False,
                              gridspec_kw={"width_ratios": [3, 1]})
     for j, c in enumerate(cols):
@@ -384,15 +402,26 @@ def plot_residuals(out: Path, t, Y, model, cols, scales) -> List[Path]:
         ax = axes[j, 0]
         ax.plot(t, Y[:, j], ".", ms=1.5, color="0.5", label="data")
         ax.plot(t, model[:, j], "-", lw=1, color="tab:blue", label="fitted model")
+        ax.set_ylabel(f"{c.split('.', 1)[-1]} {_in(units[j])}", fontsize=8)
         ax2 = ax.twinx()
         ax2.plot(t, res, "-", lw=0.6, color="tab:red", alpha=0.7)
-        ax2.set_ylabel("residual", color="tab:red", fontsize=8)
+        ax2.set_ylabel(f"residual {_in(units[j])}", color="tab:red", fontsize=8)
         ax.set_title(c, fontsize=9)
         ax.legend(fontsize=7, loc="upper left")
         axes[j, 1].hist(res / scales[j], bins=40, color="tab:red", alpha=0.7)
-        axes[j, 1].set_title("scaled residuals", fontsize=8)
+        axes[j, 1].set_title(f"scaled residuals (scale {scales[j]:.3g} {units[j] or ''})".replace(" )", ")"),
+                             fontsize=8)
+        axes[j, 1].set_xlabel("residual / scale [1]", fontsize=8)
+        axes[j, 1].set_ylabel("samples", fontsize=8)
     axes[-1, 0].set_xlabel("time [s]")
     fig.tight_layout()
+    return fig
+
+
+def plot_residuals(out: Path, t, Y, model, cols, scales, units=None) -> List[Path]:
+    import matplotlib.pyplot as plt
+
+    fig = residual_figure(t, Y, model, cols, scales, units)
     p = out / "residuals.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)

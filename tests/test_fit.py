@@ -10,7 +10,8 @@ import pytest
 from orchestrator import ScenarioError, load_scenario, run_scenario
 from orchestrator.cli import main
 from orchestrator.errors import CosimError
-from orchestrator.fit import FitParam, intervals, parse_param, run_fit, solve
+from orchestrator import fit as fit_module
+from orchestrator.fit import FitParam, column_units, intervals, parse_param, residual_figure, run_fit, solve
 from tests.conftest import SCENARIOS
 
 TRUE = {"worm_dynamics.k": 520.0, "pneumatics.contact_time_constant": 0.25}
@@ -101,9 +102,49 @@ def test_fit_recovers_known_parameters_within_their_intervals(fmu_dir, model_dat
     assert (tmp_path / "f" / "residuals.png").stat().st_size > 1000
 
 
-def test_a_fit_stopped_by_its_run_budget_says_so_and_still_plots(fmu_dir, model_data, tmp_path, capsys):
+def _labels(fig):
+    """(y label of each axis, x label of each axis), in the figure's axes order."""
+    return [a.get_ylabel() for a in fig.axes], [a.get_xlabel() for a in fig.axes]
+
+
+def test_residual_plot_axes_carry_the_variables_units(fmu_dir):
+    """residuals.png: the data/model axis and the residual axis in the variable's unit (from its FMU's
+    variable table: x_cm in m, p_central in Pa), time in s, the histogram's scaled residuals in 1."""
+    sc = load_scenario(SCENARIOS / "paper_experiment.toml", BASE, fmu_dir)
+    assert column_units(sc, COLS) == ["m", "Pa"]
+    t = np.linspace(0.0, 1.0, 50)
+    Y = np.column_stack([0.01 * t, 1e4 * t])
+    import matplotlib.pyplot as plt
+
+    model = Y + np.random.default_rng(1).normal(0.0, 1.0, Y.shape) * NOISE
+    fig = residual_figure(t, Y, model, COLS, np.array(NOISE), column_units(sc, COLS))
+    try:
+        ys, xs = _labels(fig)
+        # axes order: row 0 (data, histogram), row 1 (data, histogram), then the twin residual axes
+        assert ys == ["x_cm [m]", "samples", "p_central [Pa]", "samples", "residual [m]", "residual [Pa]"]
+        assert xs == ["", "residual / scale [1]", "time [s]", "residual / scale [1]", "", ""]
+        assert fig.axes[1].get_title() == "scaled residuals (scale 0.0002 m)"
+    finally:
+        plt.close(fig)
+    fig = residual_figure(t, Y, model, COLS, np.array(NOISE))  # a unit the FMU does not declare is said so
+    try:
+        assert _labels(fig)[0][0] == "x_cm [no unit declared]"
+    finally:
+        plt.close(fig)
+
+
+def test_a_fit_stopped_by_its_run_budget_says_so_and_still_plots(fmu_dir, model_data, tmp_path, capsys,
+                                                                  monkeypatch):
     """--max-runs too small for least squares to converge: not "completed", exit 1 with the reason, and
-    the estimates so far and the residual plots are still written."""
+    the estimates so far and the residual plots (with the columns' units) are still written."""
+    seen = []
+
+    def spy(*a, **k):
+        fig = residual_figure(*a, **k)
+        seen.append(_labels(fig)[0])
+        return fig
+
+    monkeypatch.setattr(fit_module, "residual_figure", spy)
     rc = main(["fit", str(SCENARIOS / "paper_experiment.toml"), str(model_data), "--out", str(tmp_path / "f"),
                "--fmu-dir", str(fmu_dir), "--param", "worm_dynamics.k=300:700",
                "--param", "pneumatics.contact_time_constant=0.05:0.5", "--max-runs", "6"]
@@ -116,6 +157,7 @@ def test_a_fit_stopped_by_its_run_budget_says_so_and_still_plots(fmu_dir, model_
     assert s["status"] == "not converged" and s["least_squares"]["status"] == 0 and s["runs"] <= 6
     assert set(s["estimates"]) == set(TRUE)
     assert (tmp_path / "f" / "residuals.png").stat().st_size > 1000
+    assert seen == [["x_cm [m]", "samples", "p_central [Pa]", "samples", "residual [m]", "residual [Pa]"]]
 
 
 def test_fit_section_and_scale(fmu_dir, model_data, tmp_path):
