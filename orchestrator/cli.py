@@ -236,6 +236,8 @@ def cmd_optimize(args):
           f"{e['failed']} failed, {s['wall_time_s']:.1f} s on {s['engine']}; results in {args.out}")
     if s["engine_note"]:
         print(f"  not the batch engine: {s['engine_note']}")
+    if s["note"]:
+        print(f"  note: {s['note']}")
     opt = s["optimum"]
     stopped = s["status"] != "completed"
     if stopped:
@@ -448,11 +450,13 @@ def make_parser():
                        epilog="examples:\n  worm-cosim optimize scenarios/optimize_gait.toml --out results/optimize_gait --workers 2\n"
                               "  worm-cosim optimize scenarios/optimize_feedforward.toml --out results/optimize_ff --budget 200\n"
                               "every run is appended to history.csv at once; rerunning into the same --out reuses them "
-                              "(a larger --budget continues the search); optimum.json, convergence.png; docs/optimize.md")
+                              "(a larger --budget continues the search, a smaller one reports the best of the runs within it "
+                              "and says the history holds more); optimum.json, convergence.png; docs/optimize.md")
     o.add_argument("scenario", help="a scenario with an [optimize] section")
     o.add_argument("--out", required=True, help="folder for history.csv, optimum.json and convergence.png")
     _pool_options(o)
-    o.add_argument("--budget", type=_positive_int, default=None, help="most runs (default: [optimize] budget)")
+    o.add_argument("--budget", type=_positive_int, default=None, help="most runs (default: [optimize] budget); below what history.csv "
+                   "holds, the optimum is the best of the runs within the budget, with a note")
     _model_options(o, fmu_dir)
     o.add_argument("--progress", action="store_true", default=None)
     o.add_argument("--no-batch", action="store_true",

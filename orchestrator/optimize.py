@@ -31,8 +31,9 @@ Constraints are scipy ``NonlinearConstraint`` s (feasibility first, no weights t
 same runs.  Every finished run is appended to ``history.csv`` at once; running again into the same
 folder replays the same (seeded) search and takes every point already recorded from the table,
 keyed by its exact parameter vector, so a killed optimisation loses nothing and a larger budget
-continues it.  A folder holding a different problem is refused (``--restart`` discards it).
-``optimum.json`` holds the best feasible point, ``convergence.png`` the search.
+continues it; a smaller budget replays only the search's first runs, and the optimum is the best of
+those (``optimum.json``'s ``note`` says the history holds more).  A folder holding a different problem is refused (``--restart`` discards it).
+``optimum.json`` holds the best feasible point within the budget, ``convergence.png`` the search.
 """
 from __future__ import annotations
 
@@ -315,7 +316,7 @@ class Evaluator:
         self.reused = 0
         self.failed = 0
         self.bar = bar
-        self._seen = set()
+        self._seen = set()   # every point this search asked for: the runs within its budget
 
     def metrics_for(self, X: np.ndarray) -> List[Optional[Dict[str, float]]]:
         X = np.atleast_2d(np.asarray(X, dtype=float))
@@ -368,11 +369,14 @@ def feasible(problem: Problem, values: Optional[Dict[str, float]]) -> bool:
         c.violation(values[c.metric]) == 0.0 for c in problem.constraints)
 
 
-def best_of(problem: Problem, history: History):
-    """(parameter vector, metrics) of the best feasible recorded run, or None."""
+def best_of(problem: Problem, history: History, within: Optional[set] = None):
+    """(parameter vector, metrics) of the best feasible recorded run (of the points in ``within``
+    when given), or None."""
     sign = 1.0 if problem.sense == "maximize" else -1.0
     best = None
     for key, vals in history.cache.items():
+        if within is not None and key not in within:
+            continue
         if feasible(problem, vals) and (best is None or sign * vals[problem.objective] > sign * best[1][problem.objective]):
             best = (key, vals)
     return best
@@ -530,22 +534,32 @@ def run_optimize(source, out_dir, workers: Optional[int] = None, overrides=None,
             pool_box["pool"].close()
     wall = time.perf_counter() - t0
     bar.close(f"optimize {scenario.name}: {ev.computed} runs, {ev.reused} reused, {wall:.1f} s")
-    best = best_of(problem, history)
+    # a history from a larger budget holds runs this search never asked for: they are not its result
+    # (the search of this budget replays the history's first runs; the optimum is the best of those)
+    beyond = len(set(history.cache) - ev._seen)
+    within = ev._seen if beyond else None
+    best = best_of(problem, history, within)
     summary = {
         "scenario": scenario.name, "status": status, "objective": problem.objective, "sense": problem.sense,
         "engine": "batch" if use_batch else ("fmu, " + scenario.execution),
         "engine_note": "" if use_batch else reason,
         "evaluations": {"budget": problem.budget, "population": S, "generations": maxiter + 1,
                         "computed": ev.computed, "reused": ev.reused, "failed": ev.failed,
-                        "recorded": len(history.rows)},
+                        "recorded": len(history.rows), "in_budget": len(ev._seen)},
         "workers": workers, "wall_time_s": wall, "de_message": message, "de_iterations": nit,
         "seed": problem.seed,
         "bounds": {v.name: [v.lo, v.hi] for v in problem.variables},
     }
+    notes = []
+    if beyond:
+        notes.append(f"history.csv holds {len(history.rows)} runs, more than the {len(ev._seen)} this search of "
+                     f"budget {problem.budget} visits: the optimum is the best of those {len(ev._seen)} "
+                     f"(raise --budget to search on; the other {beyond} are not used)")
     if best is None:
         summary["optimum"] = None
-        summary["note"] = "no feasible run recorded"
-    else:
+        notes.append("no feasible run recorded" + (" within the budget" if beyond else ""))
+    summary["note"] = "; ".join(notes)
+    if best is not None:
         key, vals = best
         span = {v.name: v.hi - v.lo for v in problem.variables}
         summary["optimum"] = {
@@ -562,20 +576,24 @@ def run_optimize(source, out_dir, workers: Optional[int] = None, overrides=None,
                          if min(x - v.lo, v.hi - x) <= 0.01 * span[v.name]],
         }
     try:
-        summary["plots"] = [str(plot_convergence(history, problem, out / "convergence.png"))]
+        summary["plots"] = [str(plot_convergence(history, problem, out / "convergence.png", within))]
     except Exception as exc:  # keep the results whatever the plot does
         summary["plot_error"] = f"{type(exc).__name__}: {exc}"
     write_summary(out / "optimum.json", summary)
     return summary
 
 
-def convergence(history: History, problem: Problem):
-    """Per recorded run: (objective or nan, feasible, best feasible so far or nan)."""
+def convergence(history: History, problem: Problem, within: Optional[set] = None):
+    """Per recorded run (of the points in ``within`` when given): (objective or nan, feasible, best
+    feasible so far or nan)."""
     sign = 1.0 if problem.sense == "maximize" else -1.0
     obj, ok, best = [], [], []
     cur = math.nan
     for r in history.rows:
-        vals = history.cache.get(tuple(float(r[n]) for n in problem.names))
+        key = tuple(float(r[n]) for n in problem.names)
+        if within is not None and key not in within:
+            continue
+        vals = history.cache.get(key)
         f = feasible(problem, vals)
         y = vals[problem.objective] if vals is not None else math.nan
         obj.append(y)
@@ -586,13 +604,13 @@ def convergence(history: History, problem: Problem):
     return np.array(obj, dtype=float), np.array(ok, dtype=bool), np.array(best, dtype=float)
 
 
-def plot_convergence(history: History, problem: Problem, path: Path) -> Path:
+def plot_convergence(history: History, problem: Problem, path: Path, within: Optional[set] = None) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    obj, ok, best = convergence(history, problem)
+    obj, ok, best = convergence(history, problem, within)
     n = np.arange(1, len(obj) + 1)
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot(n[ok], obj[ok], "o", ms=3, color="tab:blue", alpha=0.6, label="feasible run")

@@ -121,6 +121,30 @@ def test_resume_reuses_recorded_runs_and_recomputes_only_the_rest(fmu_dir, tmp_p
     assert more["evaluations"]["computed"] == len(_history(out)) - n > 10
 
 
+def test_a_smaller_budget_reports_the_best_within_it_and_says_the_history_holds_more(fmu_dir, tmp_path, capsys):
+    """Resumed with --budget below what history.csv holds: the replayed search visits only the history's
+    first runs; the optimum is the best of those (the first search's), with a note, not a run outside."""
+    sc = _phase_problem(tmp_path, budget=20)
+    out = tmp_path / "o"
+    first = run_optimize(sc, out, workers=1, fmu_dir=fmu_dir)
+    assert first["note"] == ""
+    n = first["evaluations"]["computed"]
+    more = run_optimize(sc, out, workers=1, fmu_dir=fmu_dir, budget=60)
+    assert more["optimum"]["objective"] > first["optimum"]["objective"]  # the later runs found a better point
+    m = len(_history(out))
+    rc = main(["optimize", str(sc), "--out", str(out), "--fmu-dir", str(fmu_dir), "--workers", "1", "--budget", "20"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    again = json.loads((out / "optimum.json").read_text())
+    assert again["evaluations"]["computed"] == 0 and again["evaluations"]["reused"] == n
+    assert again["evaluations"]["in_budget"] == n and again["evaluations"]["recorded"] == m
+    assert again["optimum"] == first["optimum"]
+    note = (f"history.csv holds {m} runs, more than the {n} this search of budget 20 visits: the optimum is the "
+            f"best of those {n} (raise --budget to search on; the other {m - n} are not used)")
+    assert again["note"] == note and f"  note: {note}\n" in text
+    assert f"controller.ff_phase = {first['optimum']['parameters']['controller.ff_phase']:.6g}\n" in text
+
+
 def test_a_different_problem_in_the_folder_is_refused(fmu_dir, tmp_path):
     sc = _phase_problem(tmp_path, budget=20)
     out = tmp_path / "o"
