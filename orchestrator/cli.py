@@ -342,10 +342,14 @@ def cmd_hil(args):
     s = res.summary
     tm = s["hil"]["timing"]
     late = tm.get("lateness_us", {})
+    if tm.get("clock") == "lockstep":   # no wall clock: nothing measured to print
+        timing = f"{tm['note']}, {tm['skipped_ticks']} skipped"
+    else:
+        timing = (f"lateness p50 {late.get('p50', float('nan')):.0f} us, p99 {late.get('p99', float('nan')):.0f} us, "
+                  f"p99.9 {late.get('p99.9', float('nan')):.0f} us, max {late.get('max', float('nan')):.0f} us, "
+                  f"{tm['skipped_ticks']} skipped, {tm['overruns']} overruns")
     print(f"{s['scenario']} on {s['daq']}: {s['status']}; {s['steps_done']} ticks of {s['step_size_s'] * 1e3:g} ms, "
-          f"lateness p50 {late.get('p50', float('nan')):.0f} us, p99 {late.get('p99', float('nan')):.0f} us, "
-          f"p99.9 {late.get('p99.9', float('nan')):.0f} us, max {late.get('max', float('nan')):.0f} us, "
-          f"{tm['skipped_ticks']} skipped, {tm['overruns']} overruns; results in {args.out}")
+          f"{timing}; results in {args.out}")
     for k, v in s["hil"]["realtime"].items():
         print(f"  {k}: {v}")
     trip = s["hil"]["safety"]["trip"]

@@ -147,6 +147,43 @@ def _check_safe_end(run: Run, kind):
 
 
 # ---------------------------------------------------------------------- normal runs
+def test_lockstep_run_says_no_timing_was_measured(tmp_path, fmu_dir, capsys):
+    """`worm-cosim hil` in lock-step: the clock is the tick count, so the text, summary.json and
+    hil_timing.png say no wall-clock timing was measured, not lateness zeros and SCHED_FIFO / spin
+    claims (no real-time scheduling is asked for)."""
+    from orchestrator.cli import main
+    from orchestrator.hil.pacing import LatencyStats, timing_figure
+
+    argv = ["hil", str(SCENARIO), "--daq", "emulated", "--duration", "0.3", "--out", str(tmp_path / "o"),
+            "--fmu-dir", str(fmu_dir)]
+    for k, v in _overrides(tmp_path).items():
+        argv += ["--set", f"{k}={v}"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    head = text.splitlines()[0]
+    assert head == (f"hil_gait on emulated: completed; 300 ticks of 1 ms, lockstep: no wall-clock timing measured, "
+                    f"0 skipped; results in {tmp_path / 'o'}"), text
+    assert "  clock: lockstep: no real-time clock (SCHED_FIFO, mlockall and the spin not used)" in text
+    for claim in ("lateness", "sched_fifo", "mlockall:", "spin_us", "overruns"):
+        assert claim not in text, (claim, text)
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert set(s["hil"]["realtime"]) == {"clock", "gc"}
+    assert s["hil"]["timing"]["note"] == "lockstep: no wall-clock timing measured"
+    assert (tmp_path / "o" / "hil_timing.png").stat().st_size > 1000
+    # the plot says so too (the figure hil_timing.png is drawn from), with no axes of zeros
+    stats = LatencyStats(300)
+    stats.n = 300
+    fig = timing_figure(stats, 1e-3, "t", lockstep=True)
+    import matplotlib.pyplot as plt
+
+    try:
+        texts = [t.get_text() for ax in fig.axes for t in ax.texts]
+        assert texts[0] == "lockstep: no wall-clock timing measured"
+        assert all(not ax.axison for ax in fig.axes)
+    finally:
+        plt.close(fig)
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_normal_run_contract(backend, tmp_path, fmu_dir):
     run = Run(backend, tmp_path, fmu_dir, duration=1.5)
@@ -166,8 +203,9 @@ def test_normal_run_contract(backend, tmp_path, fmu_dir):
     assert summary["hil"]["timing"]["skipped_ticks"] == 0
     assert np.allclose(result.time, sc.start_time + tick * sc.step_size)
     tm = summary["hil"]["timing"]
-    assert tm["warmup_ticks_excluded"] == 100
-    assert sum(tm["histogram"]["counts"]) + tm["histogram"]["overflow"] == 1500 - 100
+    # lock-step has no wall clock: no lateness histogram of zeros, a note instead
+    assert tm["clock"] == "lockstep" and tm["note"] == "lockstep: no wall-clock timing measured"
+    assert tm["ticks"] == 1500 and "lateness_us" not in tm and "histogram" not in tm
     assert (result.out_dir / "hil_timing.png").exists()
     # the sensors saw the rig: the rear actuator inflates in phase 1 (1.2 psi reference)
     p_rear = result["pneumatics.p_rear_meas"]

@@ -322,7 +322,9 @@ def run_hil(scenario_path, daq: str = "emulated", duration: Optional[float] = No
             except (ValueError, OSError):   # not in the main thread
                 pass
 
-        if realtime:   # before the clock starts: mlockall of a Python process takes a while
+        if cfg.timing.lockstep:   # the clock is the tick count: nothing real-time to ask the OS for
+            rt_report = {"clock": "lockstep: no real-time clock (SCHED_FIFO, mlockall and the spin not used)"}
+        elif realtime:   # before the clock starts: mlockall of a Python process takes a while
             rt_report = realtime_setup(cfg.timing.realtime_priority, cfg.timing.lock_memory, cfg.timing.cpu)
         else:
             rt_report = {"sched_fifo": "not requested (realtime=False)", "mlockall": "not requested"}
@@ -398,8 +400,8 @@ def run_hil(scenario_path, daq: str = "emulated", duration: Optional[float] = No
     summary["hil"].update({
         "backend": be.info() if be is not None else {"backend": daq},
         "realtime": {**rt_report, "gc": "frozen and disabled during the loop" if cfg.timing.freeze_gc else "on",
-                     "spin_us": round(cfg.timing.spin * 1e6, 3)},
-        "timing": stats.summary(sc.step_size, int(round(cfg.timing.warmup / sc.step_size))),
+                     **({} if cfg.timing.lockstep else {"spin_us": round(cfg.timing.spin * 1e6, 3)})},
+        "timing": stats.summary(sc.step_size, int(round(cfg.timing.warmup / sc.step_size)), cfg.timing.lockstep),
         "safety": {"tripped": trip is not None, "trip": trip.to_dict() if trip else None,
                    "after_trip": safety.later, "overpressure_latched": safety.overpressure_latched,
                    "latch_file": str(safety.latch_file) if safety.latch_file else None,
@@ -420,7 +422,7 @@ def run_hil(scenario_path, daq: str = "emulated", duration: Optional[float] = No
     if plots:
         try:
             p = plot_timing(stats, sc.step_size, out / "hil_timing.png",
-                            f"{sc.name} on {summary['daq']}: {status}")
+                            f"{sc.name} on {summary['daq']}: {status}", lockstep=cfg.timing.lockstep)
             if p:
                 files.append(p)
         except Exception as exc:  # pragma: no cover - plotting is a nicety

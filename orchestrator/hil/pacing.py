@@ -195,6 +195,9 @@ class GcFrozen:
 
 
 # ------------------------------------------------------------------ statistics
+LOCKSTEP_NOTE = "lockstep: no wall-clock timing measured"
+
+
 class LatencyStats:
     """Per-tick lateness (ns) and execution time, preallocated; cyclictest-style summary."""
 
@@ -211,9 +214,15 @@ class LatencyStats:
         self.max_gap_ns = 0
         self.last_wake = 0
 
-    def summary(self, period_s: float, warmup_ticks: int = 0) -> dict:
-        """Statistics of the ticks after the first ``warmup_ticks`` (those are reported apart)."""
+    def summary(self, period_s: float, warmup_ticks: int = 0, lockstep: bool = False) -> dict:
+        """Statistics of the ticks after the first ``warmup_ticks`` (those are reported apart).
+
+        ``lockstep``: the clock was the tick count, no wall clock: the counts only, and a note saying
+        no timing was measured (lateness, execution time and gaps would be zeros or meaningless)."""
         n = self.n
+        if lockstep:
+            return {"clock": "lockstep", "note": LOCKSTEP_NOTE, "ticks": int(n), "period_us": period_s * 1e6,
+                    "skipped_ticks": int(self.skipped), "daq_late_reports": int(self.daq_late)}
         w = min(max(0, warmup_ticks), n)
         late = self.late[w:n] / 1e3
         ex = self.exec_ns[w:n] / 1e3
@@ -239,8 +248,21 @@ class LatencyStats:
         return out
 
 
-def plot_timing(stats: LatencyStats, period_s: float, path, title: str = "") -> Optional[str]:
-    """Lateness histogram (log counts) and lateness over the run, as one PNG."""
+def plot_timing(stats: LatencyStats, period_s: float, path, title: str = "", lockstep: bool = False) -> Optional[str]:
+    """Lateness histogram (log counts) and lateness over the run, as one PNG (in lockstep, a note
+    that no timing was measured instead)."""
+    import matplotlib.pyplot as plt
+
+    fig = timing_figure(stats, period_s, title, lockstep)
+    if fig is None:
+        return None
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
+
+
+def timing_figure(stats: LatencyStats, period_s: float, title: str = "", lockstep: bool = False):
+    """The figure of ``hil_timing.png`` (None without ticks)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -249,6 +271,15 @@ def plot_timing(stats: LatencyStats, period_s: float, path, title: str = "") -> 
     n = stats.n
     if n == 0:
         return None
+    if lockstep:   # the clock was the tick count: no lateness to show, not a plot of zeros
+        fig, ax = plt.subplots(figsize=(11, 3.8))
+        ax.set_axis_off()
+        ax.text(0.5, 0.6, LOCKSTEP_NOTE, ha="center", va="center", fontsize=14, transform=ax.transAxes)
+        ax.text(0.5, 0.4, f"{n} ticks of {period_s * 1e3:g} ms served one per rig step, {stats.skipped} skipped; "
+                f"real timing: bench/bench_hil_timing.py", ha="center", va="center", fontsize=9,
+                transform=ax.transAxes)
+        ax.set_title(title, fontsize=9)
+        return fig
     late = stats.late[:n] / 1e3
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.8))
     hi = max(10.0, float(np.percentile(late, 99.99)) * 1.2)
@@ -267,6 +298,4 @@ def plot_timing(stats: LatencyStats, period_s: float, path, title: str = "") -> 
     a2.set_ylabel("lateness (us)")
     a2.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return str(path)
+    return fig
