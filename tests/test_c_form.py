@@ -17,7 +17,8 @@ import pytest
 
 from fmus.common import c_form, native, vector_libm
 from fmus.common import elementwise as ew
-from fmus.common.elementwise import all_, any_, array_only, dual, errors_ignored, logical_and, select, sqrt
+from fmus.common.elementwise import (all_, any_, array_only, dual, errors_ignored, is_scalar, logical_and,
+                                     power, select, sqrt)
 from fmus.pneumatics import model as M
 
 pytestmark = pytest.mark.skipif(native.find_compiler() is None, reason="no C compiler")
@@ -179,7 +180,10 @@ def _loop(x, n, start):
         j += 2
         if j > 12:
             return s, j / 3  # true division of ints
-    return s - j / 4, j + 0.5 * n
+    return s - j / 4 + _THIRD, j + 0.5 * n  # a module constant that takes 17 digits
+
+
+_THIRD = 1.0 / 3.0
 
 
 @dual
@@ -195,6 +199,8 @@ def _mixed(x, y, z):
         return -1.0
     with errors_ignored():
         q = select(lo < z < hi, a, b) + x + (x := z / 2.0) * x  # the old x, then the new one
+        r1, r2 = _pair(x, (x := y - 1.0))  # arguments left to right
+        q += power(abs(x) + 2.0, (x := r1 + 0.5)) - r2 * x
     return q + select(logical_and(any_(a > b), all_(x >= 0.0)), sqrt(abs(x)), -x)
 
 
@@ -220,6 +226,25 @@ def test_int_loops_with_break():
     kernel = _kernel(_loop, ints=("n", "start"))
     assert _same(_loop, kernel, [x, n, start], ints=("n", "start"), branches=branches) == K
     assert _same(_loop, kernel, [x, 7, 2], ints=("n", "start")) == K  # Python ints, broadcast
+
+
+@dual
+def _affine(x, k=2.0, off=0.5):
+    return k * x + off
+
+
+@dual
+def _uses_defaults(x, y=3.0):
+    if not is_scalar(x):
+        return 0.0  # never for floats
+    return _affine(x, y) + _affine(y)
+
+
+def test_defaults_and_is_scalar():
+    x = np.random.default_rng(7).uniform(-5.0, 5.0, 100)
+    assert _same(_affine, _kernel(_affine), [x, 4.0]) == 100  # off from its default
+    assert _same(_uses_defaults, _kernel(_uses_defaults), [x]) == 100
+    assert _kernel(_uses_defaults)(x).tolist() == [3.0 * v + 0.5 + 6.5 for v in x.tolist()]
 
 
 def test_kernel_shapes_and_errors():
