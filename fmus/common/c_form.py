@@ -26,8 +26,9 @@ division.  Ints are exact below 2**53 (Python's are unbounded).  ``floor`` gives
 ``math.floor`` an int of the same value).  ``tests/test_c_form.py`` checks the bits against the float
 form on the pneumatics model's functions and on synthetic ones.
 
-Where the float form raises (x / 0.0, sqrt(-1), log(0), an overflow), C gives inf or nan instead:
-the batch engine checks its results for non-finite values.  A function that ends without a return
+Where the float form raises (x / 0.0, sqrt(-1), log(0), an overflow) or gives a complex number
+(a negative float ** a fraction), C gives inf or nan instead: the batch engine checks its results
+for non-finite values.  A function that ends without a return
 gives nan (Python: None).
 
 The subset (what the models' dual functions use): ``def`` with positional arguments (constant

@@ -11,7 +11,8 @@ no libmvec variant is swapped in), and cached as ``vector_libm-<key>.so`` in ``c
 (``$WORM_COSIM_CACHE``, else ``$XDG_CACHE_HOME/worm-cosim``, else ``~/.cache/worm-cosim``), the key a
 hash of the source, the flags and the compiler.  The file is written under a temporary name and
 renamed, so sweep workers compiling at once do not see each other's half-written files.
-``worm-cosim build`` builds it too.
+``worm-cosim build`` builds it too.  ``build_source`` compiles and caches any C source so (the
+kernels of ``fmus/common/c_form.py``).
 
 ``load()`` gives the loops (a dict from the ``math`` function to its array function), or None if
 there is no compiler, the compile fails, or the loaded loops do not reproduce ``math`` on a few test
