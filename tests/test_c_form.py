@@ -158,6 +158,16 @@ def test_pressure_of_mass_on_arrays_is_the_elementwise_form():
         assert np.array_equal(want.view(np.int64), kernel(*args).view(np.int64))
 
 
+def test_worm_dynamics_slide_bits():
+    """sign, abs and a tuple holding a bool (1.0 / 0.0 in the kernel)."""
+    from fmus.worm_dynamics import model as W
+
+    rng = np.random.default_rng(8)
+    v, applied = rng.choice([0.0, -0.0, 1e-3, -2.0, math.nan], K), rng.choice([0.0, 1.0, -3.0, 0.5, math.nan], K)
+    limit, release = rng.choice([-1.0, 0.0, 1.0, 2.0], K), rng.choice([0.0, 1.0, -1.0], K)
+    assert _same(W._slide, _kernel(W._slide), [v, applied, limit, release]) == K
+
+
 # ------------------------------------------------------------------ synthetic functions
 @dual
 def _pair(x, y):
