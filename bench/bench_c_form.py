@@ -4,7 +4,7 @@ Rows:
 
 ``overhead``  one call of a 40-argument kernel (``a0 + a39``, nearly no work) on K = 1 and K = 32
               points, all arguments arrays or half of them floats: the per-call cost of the ctypes
-              call and its argument handling
+              call and its argument handling (and, for scale, the one copy of the arrays it makes)
 ``speed-up``  ``fmus.pneumatics.model._pressure_of_mass`` and ``valve_flow_2`` at K = 32 and 1024:
               the elementwise form (numpy, ``quiet_numpy`` as in the batch engine) over the kernel,
               on points above atmosphere (the Newton loop), on mixed points (every branch; for
@@ -71,7 +71,9 @@ def main(argv=None):
         half = [v if i % 2 else float(v[0]) for i, v in enumerate(arrays)]
         t_all = _best(lambda: forty(*arrays), a.repeat, a.number * 10)
         t_half = _best(lambda: forty(*half), a.repeat, a.number * 10)
-        print(f"  K={k:5d}  40 arrays: {t_all * 1e6:6.2f} us   20 arrays + 20 floats: {t_half * 1e6:6.2f} us")
+        t_copy = _best(lambda: np.array(arrays, dtype=float), a.repeat, a.number * 10)
+        print(f"  K={k:5d}  40 arrays: {t_all * 1e6:6.2f} us   20 arrays + 20 floats: {t_half * 1e6:6.2f} us"
+              f"   (of which copying the 40 arrays into one, np.array: {t_copy * 1e6:5.2f} us)")
 
     print("speed-up: the elementwise (numpy) form's time / the kernel's, per call")
     cases = [("_pressure_of_mass", M._pressure_of_mass, _pom_points),

@@ -50,6 +50,7 @@ import builtins
 import ctypes
 import inspect
 import math
+import operator
 import textwrap
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
@@ -722,7 +723,8 @@ class _Kernel:
         self._cfn, self.arity, self.params, self._defaults = cfn, arity, params, tuple(defaults)
         self.__name__ = self.__qualname__ = f"c_form({name})"
         self._np = np
-        self._patterns: Dict[tuple, tuple] = {}  # the argument kinds -> (array indices, scalar indices, col)
+        self._patterns: Dict[tuple, tuple] = {}  # the argument types -> _pattern()
+        self._cols: list = []
 
     def __repr__(self):
         return f"<{self.__name__}>"
@@ -739,23 +741,25 @@ class _Kernel:
         pattern = self._patterns.get(kinds)
         if pattern is None:
             pattern = self._pattern(kinds)
-        arrays, scalars, col, col_ptr = pattern
+        arrays, scalars, col_ptr = pattern
         from_buffer, addressof = ctypes.c_char.from_buffer, ctypes.addressof
-        if arrays:
-            a = np.array([args[i] for i in arrays], dtype=float)
+        if arrays is not None:  # one copy of all the arrays, as the rows of one K-column array
+            a = np.array(arrays(args) if arrays else args, dtype=float)
             if a.ndim != 2:
                 raise ValueError(f"{self.__name__}: the array arguments are not 1-D arrays of one length")
             k = a.shape[1]
+            a_ptr = addressof(from_buffer(a)) if k else None
         else:
-            a, k = np.empty((0, 1)), 1
-        s = np.array([args[i] for i in scalars] or [0.0], dtype=float)
+            a_ptr, k = None, 1
+        s = np.array(scalars(args) if scalars else (0.0,), dtype=float)
         out = np.empty((self.arity, k))
         if k:
-            self._cfn(k, addressof(from_buffer(a)) if a.size else None, addressof(from_buffer(s)), col_ptr,
-                      addressof(from_buffer(out)))
+            self._cfn(k, a_ptr, addressof(from_buffer(s)), col_ptr, addressof(from_buffer(out)))
         return out[0] if self.arity == 1 else tuple(out)
 
     def _pattern(self, kinds):
+        """(a getter of the array arguments: 0 for all of them, None for none; a getter of the scalar
+        ones or None; the address of ``col``) for arguments of these types."""
         np = self._np
         arrays = [i for i, t in enumerate(kinds) if t is np.ndarray]
         scalars = [i for i, t in enumerate(kinds) if t is not np.ndarray]
@@ -764,6 +768,17 @@ class _Kernel:
             col[i] = r
         for r, i in enumerate(scalars):
             col[i] = -r - 1
-        pattern = (tuple(arrays), tuple(scalars), col, col.ctypes.data)
+        self._cols.append(col)  # kept alive: the kernel reads it at its address
+        pattern = (None if not arrays else 0 if not scalars else _getter(arrays), _getter(scalars), col.ctypes.data)
         self._patterns[kinds] = pattern
         return pattern
+
+
+def _getter(indices):
+    """A function of a tuple giving the tuple of its items at ``indices`` (None for none)."""
+    if not indices:
+        return None
+    if len(indices) == 1:
+        i = indices[0]
+        return lambda t: (t[i],)
+    return operator.itemgetter(*indices)
