@@ -136,6 +136,14 @@ class _Program:
         self.todo: List[Tuple[Callable, Tuple[str, ...], str]] = []
         self.arities: Dict[int, Optional[int]] = {}
         self.taken: set = set()
+        self._sources: Dict[int, tuple] = {}
+
+    def source(self, fn):
+        """``_source(fn)``, parsed once."""
+        got = self._sources.get(id(fn))
+        if got is None:
+            got = self._sources[id(fn)] = _source(fn)
+        return got
 
     def function(self, fn, types: Tuple[str, ...]) -> str:
         """The C name of ``fn`` for these argument types (queued for translation the first time)."""
@@ -160,7 +168,7 @@ class _Program:
             self.arities[key] = 1
             return 1
         self.arities[key] = None
-        node, first, file = _source(fn)
+        node, first, file = self.source(fn)
         found = set()
         for r in ast.walk(node):
             if not isinstance(r, ast.Return):
@@ -205,7 +213,7 @@ class _Function:
 
     def __init__(self, program: _Program, fn, types: Tuple[str, ...], name: str):
         self.program, self.fn, self.types, self.name = program, fn, types, name
-        self.node, self.first, self.file = _source(fn)
+        self.node, self.first, self.file = program.source(fn)
         self.arity = program.arity(fn)
         args = self.node.args
         if args.vararg or args.kwarg or args.kwonlyargs or args.posonlyargs:
@@ -540,8 +548,7 @@ class _Function:
         """(a function of the extra C arguments giving the call, the callee's arity) for a call of
         the dual or array-only ``v``."""
         fn = _plain(v)
-        node, _, _ = _source(fn)
-        params = node.args.args
+        params = self.program.source(fn)[0].args.args
         defaults = fn.__defaults__ or ()
         args = list(e.args)
         if not len(params) - len(defaults) <= len(args) <= len(params):
