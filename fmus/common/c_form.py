@@ -648,7 +648,8 @@ def translate(fn, ints: Sequence[str] = ()) -> Tuple[str, int, List[str]]:
     nargs = len(params)
     reads = [f"({_CTYPE[t]})in{j}[k * st{j}]" for j, t in enumerate(types)]
     lines = ["/* the C form of a dual function (fmus/common/c_form.py), generated */",
-             "#include <math.h>", "#include <stdlib.h>", "", "#define CF_EXPORT __attribute__((visibility(\"default\")))", ""]
+             "#include <math.h>", "#include <stdlib.h>", "",
+             "#define CF_EXPORT __attribute__((visibility(\"default\")))", ""]
     lines += program.prototypes + [""] + program.bodies
     lines.append("CF_EXPORT void cf_kernel(long K, const double *A, const double *S, const long *col, double *out) {")
     for j in range(nargs):
