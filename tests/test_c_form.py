@@ -48,7 +48,7 @@ def _lines(fn, rows):
             return local
         return None
 
-    out = []
+    out, old = [], sys.gettrace()
     sys.settrace(tracer)
     try:
         for r in rows:
@@ -57,7 +57,7 @@ def _lines(fn, rows):
             except (ArithmeticError, ValueError):
                 out.append(None)
     finally:
-        sys.settrace(None)
+        sys.settrace(old)
     return out, hit
 
 
