@@ -64,8 +64,9 @@ from __future__ import annotations
 import math
 import random
 
-from fmus.common.elementwise import (any_, all_, array_only, dual, errors_ignored, exp, float_form, floor, is_scalar,
-                                     log, logical_and, logical_not, logical_or, power, select, sqrt)
+from fmus.common.elementwise import (any_, all_, dual, errors_ignored, exp, float_form, floor, is_scalar, log,
+                                     logical_and, logical_not, logical_or, power, select, sqrt)
+from fmus.common.elementwise import array_only
 from fmus.pneumatics.variables import ACTUATORS, TABLE
 
 AVERAGED, RESOLVED = 0, 1
