@@ -26,8 +26,9 @@ division.  Ints are exact below 2**53 (Python's are unbounded).  ``floor`` gives
 ``math.floor`` an int of the same value).  ``tests/test_c_form.py`` checks the bits against the float
 form on the pneumatics model's functions and on synthetic ones.
 
-Where the float form raises (x / 0.0, sqrt(-1), log(0), an overflow), C gives inf or nan instead:
-the batch engine checks its results for non-finite values.  A function that ends without a return
+Where the float form raises (x / 0.0, sqrt(-1), log(0), an overflow) or gives a complex number
+(a negative float ** a fraction), C gives inf or nan instead: the batch engine checks its results
+for non-finite values.  A function that ends without a return
 gives nan (Python: None).
 
 The subset (what the models' dual functions use): ``def`` with positional arguments (constant
@@ -49,6 +50,7 @@ import builtins
 import ctypes
 import inspect
 import math
+import operator
 import textwrap
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
@@ -135,6 +137,14 @@ class _Program:
         self.todo: List[Tuple[Callable, Tuple[str, ...], str]] = []
         self.arities: Dict[int, Optional[int]] = {}
         self.taken: set = set()
+        self._sources: Dict[int, tuple] = {}
+
+    def source(self, fn):
+        """``_source(fn)``, parsed once."""
+        got = self._sources.get(id(fn))
+        if got is None:
+            got = self._sources[id(fn)] = _source(fn)
+        return got
 
     def function(self, fn, types: Tuple[str, ...]) -> str:
         """The C name of ``fn`` for these argument types (queued for translation the first time)."""
@@ -159,7 +169,7 @@ class _Program:
             self.arities[key] = 1
             return 1
         self.arities[key] = None
-        node, first, file = _source(fn)
+        node, first, file = self.source(fn)
         found = set()
         for r in ast.walk(node):
             if not isinstance(r, ast.Return):
@@ -204,7 +214,7 @@ class _Function:
 
     def __init__(self, program: _Program, fn, types: Tuple[str, ...], name: str):
         self.program, self.fn, self.types, self.name = program, fn, types, name
-        self.node, self.first, self.file = _source(fn)
+        self.node, self.first, self.file = program.source(fn)
         self.arity = program.arity(fn)
         args = self.node.args
         if args.vararg or args.kwarg or args.kwonlyargs or args.posonlyargs:
@@ -539,8 +549,7 @@ class _Function:
         """(a function of the extra C arguments giving the call, the callee's arity) for a call of
         the dual or array-only ``v``."""
         fn = _plain(v)
-        node, _, _ = _source(fn)
-        params = node.args.args
+        params = self.program.source(fn)[0].args.args
         defaults = fn.__defaults__ or ()
         args = list(e.args)
         if not len(params) - len(defaults) <= len(args) <= len(params):
@@ -640,7 +649,8 @@ def translate(fn, ints: Sequence[str] = ()) -> Tuple[str, int, List[str]]:
     nargs = len(params)
     reads = [f"({_CTYPE[t]})in{j}[k * st{j}]" for j, t in enumerate(types)]
     lines = ["/* the C form of a dual function (fmus/common/c_form.py), generated */",
-             "#include <math.h>", "#include <stdlib.h>", "", "#define CF_EXPORT __attribute__((visibility(\"default\")))", ""]
+             "#include <math.h>", "#include <stdlib.h>", "",
+             "#define CF_EXPORT __attribute__((visibility(\"default\")))", ""]
     lines += program.prototypes + [""] + program.bodies
     lines.append("CF_EXPORT void cf_kernel(long K, const double *A, const double *S, const long *col, double *out) {")
     for j in range(nargs):
@@ -722,7 +732,8 @@ class _Kernel:
         self._cfn, self.arity, self.params, self._defaults = cfn, arity, params, tuple(defaults)
         self.__name__ = self.__qualname__ = f"c_form({name})"
         self._np = np
-        self._patterns: Dict[tuple, tuple] = {}  # the argument kinds -> (array indices, scalar indices, col)
+        self._patterns: Dict[tuple, tuple] = {}  # the argument types -> _pattern()
+        self._cols: list = []
 
     def __repr__(self):
         return f"<{self.__name__}>"
@@ -739,23 +750,25 @@ class _Kernel:
         pattern = self._patterns.get(kinds)
         if pattern is None:
             pattern = self._pattern(kinds)
-        arrays, scalars, col, col_ptr = pattern
+        arrays, scalars, col_ptr = pattern
         from_buffer, addressof = ctypes.c_char.from_buffer, ctypes.addressof
-        if arrays:
-            a = np.array([args[i] for i in arrays], dtype=float)
+        if arrays is not None:  # one copy of all the arrays, as the rows of one K-column array
+            a = np.array(arrays(args) if arrays else args, dtype=float)
             if a.ndim != 2:
                 raise ValueError(f"{self.__name__}: the array arguments are not 1-D arrays of one length")
             k = a.shape[1]
+            a_ptr = addressof(from_buffer(a)) if k else None
         else:
-            a, k = np.empty((0, 1)), 1
-        s = np.array([args[i] for i in scalars] or [0.0], dtype=float)
+            a_ptr, k = None, 1
+        s = np.array(scalars(args) if scalars else (0.0,), dtype=float)
         out = np.empty((self.arity, k))
         if k:
-            self._cfn(k, addressof(from_buffer(a)) if a.size else None, addressof(from_buffer(s)), col_ptr,
-                      addressof(from_buffer(out)))
+            self._cfn(k, a_ptr, addressof(from_buffer(s)), col_ptr, addressof(from_buffer(out)))
         return out[0] if self.arity == 1 else tuple(out)
 
     def _pattern(self, kinds):
+        """(a getter of the array arguments: 0 for all of them, None for none; a getter of the scalar
+        ones or None; the address of ``col``) for arguments of these types."""
         np = self._np
         arrays = [i for i, t in enumerate(kinds) if t is np.ndarray]
         scalars = [i for i, t in enumerate(kinds) if t is not np.ndarray]
@@ -764,6 +777,17 @@ class _Kernel:
             col[i] = r
         for r, i in enumerate(scalars):
             col[i] = -r - 1
-        pattern = (tuple(arrays), tuple(scalars), col, col.ctypes.data)
+        self._cols.append(col)  # kept alive: the kernel reads it at its address
+        pattern = (None if not arrays else 0 if not scalars else _getter(arrays), _getter(scalars), col.ctypes.data)
         self._patterns[kinds] = pattern
         return pattern
+
+
+def _getter(indices):
+    """A function of a tuple giving the tuple of its items at ``indices`` (None for none)."""
+    if not indices:
+        return None
+    if len(indices) == 1:
+        i = indices[0]
+        return lambda t: (t[i],)
+    return operator.itemgetter(*indices)
