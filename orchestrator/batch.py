@@ -112,10 +112,9 @@ _CHUNK = 1024  # time steps of the feedforward evaluated at once
 
 
 class _Body(WormDynamics):
-    """The body model with its ZOH map ``x+ = Ad x + Bd u`` evaluated on the four rows at once, no
-    per-element surface choice where every point has one surface (``surface_scale_0 ==
-    surface_scale_1``: the model's ``select`` would give that value everywhere), the friction limits
-    then computed for a block of steps at once (they depend on the feedforward's mu only), and the
+    """The body model with its ZOH map ``x+ = Ad x + Bd u`` evaluated on the four rows at once, the
+    friction limits computed for a block of steps at once where every point has one surface
+    (``surface_scale_0 == surface_scale_1``: they then depend on the feedforward's mu only), and the
     outputs that feed nothing (``x_cm``, ``elongation``) computed after the last step only.
 
     For every element these are the products and sums of ``WormDynamics._advance``, in its order
@@ -138,11 +137,6 @@ class _Body(WormDynamics):
     def _one_surface(self) -> bool:
         s0, s1 = self.surface_scale_0, self.surface_scale_1
         return type(s0) is float and type(s1) is float and repr(s0) == repr(s1)
-
-    def _scale(self, position):
-        if self._one_surface():  # one surface for every point
-            return self.surface_scale_0
-        return super()._scale(position)
 
     def friction_limits(self):
         return super().friction_limits() if self._limits is None else self._limits
@@ -308,6 +302,7 @@ def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], 
     if P.pwm_mode == RESOLVED:  # each point's carrier and coils on its own scalar plant
         P._open_fractions = PWMPerPoint(P, plants)
     coulomb = B.friction_model == COULOMB
+    body_kernel = batch_kernels.body() if coulomb else None  # the coulomb step in C, if it can be
     models = {"controller": C, "pneumatics": P, "worm_dynamics": B}
     feeds = {c: [] for c in _CLOSED_ORDER}
     for src, dst in CONNECTIONS:
@@ -322,7 +317,7 @@ def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], 
     for comp in _CLOSED_ORDER:  # inputs at t_0 follow the initial outputs
         feed(comp)
     with quiet_numpy():
-        _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb)
+        _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb, body_kernel)
     out = {}
     for f in finals:
         comp, var = f.split(".", 1)
@@ -330,7 +325,7 @@ def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], 
     return out
 
 
-def _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb):
+def _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb, body_kernel=None):
     plant_per_point = None
     for n in range(n_steps):
         t = t0 + n * h
@@ -344,6 +339,6 @@ def _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb):
             plant_per_point.step(t, h)
         feed("worm_dynamics")
         if coulomb:
-            body_step_coulomb(B, bodies, t, h)
+            body_step_coulomb(B, bodies, t, h, body_kernel)
         else:
             B.step(t, h)

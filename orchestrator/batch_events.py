@@ -23,33 +23,44 @@ def _full(value, k: int, dtype=float) -> np.ndarray:
     return np.array(np.broadcast_to(np.asarray(value, dtype=dtype), (k,)))
 
 
-def body_step_coulomb(body, scalars: List, t: float, h: float) -> int:
-    """One coulomb step of a stacked ``WormDynamics``; returns the number of points that needed
-    the scalar event loop."""
+def body_step_coulomb(body, scalars: List, t: float, h: float, kernel=None) -> int:
+    """One coulomb step of a stacked two-mass ``WormDynamics``: ``_coulomb_pair`` on the points' arrays,
+    through ``kernel`` (its C form, ``orchestrator/batch_kernels.py: body()``) or, without one, its
+    numpy form; then the points where an event falls inside the step by the scalar event loop.
+    Returns the number of those points."""
+    from fmus.worm_dynamics.model import _coulomb_pair
+
     k = len(scalars)
     x0 = [getattr(body, n) for n in _BODY_STATE]
-    y, limits, needs = body.coulomb_segment(h)
-    y = [_full(v, k) for v in y]
+    out = (kernel or _coulomb_pair)(*body.coulomb_pair_arguments(h))
+    y = [_column(v, k) for v in out[:4]]
     body.x1, body.v1, body.x2, body.v2 = y
-    body._contact_outputs(y, body._forces(), limits)
-    idx = np.flatnonzero(np.broadcast_to(needs, (k,)))
-    if len(idx):
-        out = {n: _full(getattr(body, n), k, int if n.startswith("stuck") else float) for n in _BODY_CONTACT}
-        for j in idx.tolist():
-            s = scalars[j]
-            for n, v in zip(_BODY_STATE, x0):
-                setattr(s, n, _elem(v, j))
-            for n in _BODY_INPUTS:
-                setattr(s, n, _elem(getattr(body, n), j))
-            s._step_coulomb(h)
-            for n, arr in zip(_BODY_STATE, y):
-                arr[j] = getattr(s, n)
-            for n in _BODY_CONTACT:
-                out[n][j] = getattr(s, n)
-        for n, arr in out.items():
-            setattr(body, n, arr)
-    body._outputs()
+    contact = [_column(v, k) for v in out[5:9]]
+    body.f1, body.f2, body.stuck1, body.stuck2 = contact
+    x_cm, elongation = _column(out[9], k), _column(out[10], k)
+    body.x_cm, body.elongation = x_cm, elongation
+    idx = np.flatnonzero(np.broadcast_to(out[4], (k,)))
+    for j in idx.tolist():
+        s = scalars[j]
+        for n, v in zip(_BODY_STATE, x0):
+            setattr(s, n, _elem(v, j))
+        for n in _BODY_INPUTS:
+            setattr(s, n, _elem(getattr(body, n), j))
+        s._step_coulomb(h)
+        s._outputs()
+        for n, arr in zip(_BODY_STATE, y):
+            arr[j] = getattr(s, n)
+        for n, arr in zip(_BODY_CONTACT, contact):
+            arr[j] = getattr(s, n)
+        x_cm[j], elongation[j] = s.x_cm, s.elongation
     return len(idx)
+
+
+def _column(value, k: int) -> np.ndarray:
+    """``value`` as a writable array of k elements (a kernel's result row as it is)."""
+    if type(value) is np.ndarray and value.shape == (k,) and value.flags.writeable:
+        return value
+    return _full(value, k, bool if type(value) is bool or getattr(value, "dtype", None) == bool else float)
 
 
 def _elem(value, j: int) -> float:

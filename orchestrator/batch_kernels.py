@@ -9,7 +9,13 @@ compiled on first use, bit for bit the float form the FMU runs) steps all the po
 ``plant()`` gives the pair ``(rk4, three_pressures)`` the plant's ``_step`` calls on arrays, or
 ``(None, None)``, and then ``reason()`` says why (no C compiler, the compile failed, or
 ``WORM_BATCH_C=0`` in the environment, which turns them off: the numpy path, for comparisons).
-Compiled once per process; the libraries are cached on disk like ``vector_libm``'s.
+
+``body()`` gives the C form of the body's coulomb step without events
+(``fmus.worm_dynamics.model._coulomb_pair``: the segment in the modes at the step's start, its event
+flags, the contact outputs, x_cm and elongation, about 80 numpy calls a step on arrays) or None
+(``body_reason()`` says why; the same switch).  ``orchestrator/batch_events.py: body_step_coulomb``
+calls it once a step.  Compiled once per process; the libraries are cached on disk like
+``vector_libm``'s.
 """
 from __future__ import annotations
 
@@ -20,6 +26,7 @@ ENV = "WORM_BATCH_C"
 
 _plant = None     # (rk4, three_pressures) once made
 _reason = ""
+_body = None      # [the C form of _coulomb_pair or None, why not] once made
 
 
 def plant() -> Tuple[Optional[object], Optional[object]]:
@@ -46,7 +53,33 @@ def reason() -> str:
     return _reason
 
 
+def body():
+    """The C form of ``fmus.worm_dynamics.model._coulomb_pair`` over arrays, or None (see ``body_reason()``)."""
+    global _body
+    if os.environ.get(ENV, "").strip() == "0":
+        return None
+    if _body is None:
+        from fmus.common import c_form
+        from fmus.worm_dynamics import model
+
+        kernel = c_form.compile(model._coulomb_pair)
+        _body = [kernel, "" if kernel is not None else c_form.reason() or "the C form could not be made"]
+    return _body[0]
+
+
+def body_reason() -> str:
+    """Why ``body()`` gives no C form ('' if it does)."""
+    if os.environ.get(ENV, "").strip() == "0":
+        return f"{ENV}=0"
+    return "" if _body is None else _body[1]
+
+
 def path() -> str:
     """How the batch engine steps the plant here: 'C forms' or 'numpy: <why>'."""
     rk4, _ = plant()
     return "C forms" if rk4 is not None else f"numpy: {reason()}"
+
+
+def body_path() -> str:
+    """How the batch engine steps the coulomb body here: 'C form' or 'numpy: <why>'."""
+    return "C form" if body() is not None else f"numpy: {body_reason()}"

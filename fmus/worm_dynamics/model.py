@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 from operator import attrgetter
 
-from fmus.common.elementwise import (as_int, dual, float_form, is_scalar, logical_and, logical_not, logical_or, select,
+from fmus.common.elementwise import (as_int, dual, float_form, logical_and, logical_not, logical_or, select,
                                      sign, take)
 from fmus.common.linalg import norm1, zoh
 from fmus.worm_dynamics.variables import link_name, table
@@ -61,14 +61,154 @@ _sign = sign  # float or array (the batch engine steps many sweep points at once
 
 @dual
 def _slide(v, applied, limit, release):
-    """(direction, stuck) of one mass at the start of a segment (elementwise): a moving mass keeps
-    its direction, a released one takes the release direction, one at rest sticks while the
-    applied force is within the limit and else starts in the direction of the force.  Floats go to
-    its float form (``dual``: the masks as plain branches), arrays (a batch) to this source."""
+    """(direction, stuck, friction) of one mass at the start of a segment (elementwise): a moving mass
+    keeps its direction, a released one takes the release direction, one at rest sticks while the
+    applied force is within the limit and else starts in the direction of the force; its friction
+    input is 0 while stuck, else ``direction * limit``.  Floats go to its float form (``dual``: the
+    masks as plain branches), arrays (a batch) to this source."""
     moving, released = v != 0.0, release != 0.0
     stuck = logical_and(logical_not(logical_or(moving, released)), abs(applied) <= limit)
     direction = select(moving, _sign(v), select(released, release, select(stuck, 0.0, _sign(applied))))
-    return direction, stuck
+    return direction, stuck, select(stuck, 0.0, direction * limit)
+
+
+@dual
+def _friction_limit(mu, m, g, position, boundary, scale_0, scale_1):
+    """mu m g of one mass times the surface factor under it (``scale_0`` before ``boundary``)."""
+    return mu * m * g * select(position < boundary, scale_0, scale_1)
+
+
+@dual
+def _link_forces(xa, va, xb, vb, fa, k, c):
+    """The forces of one link (spring k, damper c, actuator fa) on the masses it joins, (back on the
+    first, forward on the second).  Arithmetic only: its float form takes arrays too."""
+    s = -k * (xa - xb) - c * (va - vb)
+    return s - fa, -s + fa
+
+
+@dual
+def _event(stuck, direction, applied, limit, v):
+    """Has one mass an event by the end of a segment: a stuck one breaks away, a sliding one reverses?"""
+    return select(stuck, abs(applied) > limit, direction * v < 0.0)
+
+
+@dual
+def _contact(v, applied, limit):
+    """(f, stuck) of one mass at rest or sliding: the holding force of a stuck mass, the friction of a sliding one."""
+    _, stuck, friction = _slide(v, applied, limit, 0.0)
+    return select(stuck, applied, friction), stuck
+
+
+@dual
+def _add_mass(num, den, m, x):
+    """One more mass in the centre of mass's sums: (num + m x, den + m)."""
+    return num + m * x, den + m
+
+
+@dual
+def _pair_modes(x1, v1, x2, v2, f_a, mu1, mu2, m1, m2, k, c, g, body_length, boundary, scale_0, scale_1):
+    """Two masses at the start of a coulomb step: their friction limits, then each one's (direction,
+    stuck, friction) (``WormDynamics.friction_limits``, ``_applied``, ``_slide``)."""
+    l1 = _friction_limit(mu1, m1, g, x1, boundary, scale_0, scale_1)
+    l2 = _friction_limit(mu2, m2, g, body_length + x2, boundary, scale_0, scale_1)
+    p1, p2 = _link_forces(x1, v1, x2, v2, f_a, k, c)
+    s1, st1, u1 = _slide(v1, p1, l1, 0.0)
+    s2, st2, u2 = _slide(v2, p2, l2, 0.0)
+    return l1, l2, s1, st1, u1, s2, st2, u2
+
+
+@dual
+def _pair_segment(x1, v1, x2, v2, f_a, k, c, m1, m2, h, omega, l1, l2, s1, st1, u1, s2, st2, u2,
+                  a00, a01, a02, a03, a10, a11, a12, a13, a20, a21, a22, a23, a30, a31, a32, a33, b00, b01, b02,
+                  b10, b11, b12, b20, b21, b22, b30, b31, b32):
+    """The two-mass coulomb step as one segment in the modes at its start, with the ZOH map ``(a, b)``
+    of their friction pattern: the state ``x+ = a x + b u`` (every row summed left to right, as
+    ``_advance_function`` writes it out for the FMU), whether an event falls inside the step (or the
+    step is long enough to look inside it: then only ``_step_coulomb`` gives the step), the contact
+    outputs at the end (``_contact_outputs``) and x_cm, elongation (``_outputs``)."""
+    y0 = a00 * x1 + a01 * v1 + a02 * x2 + a03 * v2 + b00 * f_a + b01 * u1 + b02 * u2
+    y1 = a10 * x1 + a11 * v1 + a12 * x2 + a13 * v2 + b10 * f_a + b11 * u1 + b12 * u2
+    y2 = a20 * x1 + a21 * v1 + a22 * x2 + a23 * v2 + b20 * f_a + b21 * u1 + b22 * u2
+    y3 = a30 * x1 + a31 * v1 + a32 * x2 + a33 * v2 + b30 * f_a + b31 * u1 + b32 * u2
+    q1, q2 = _link_forces(y0, y1, y2, y3, f_a, k, c)
+    e1 = _event(st1, s1, q1, l1, y1)
+    e2 = _event(st2, s2, q2, l2, y3)
+    f1, stuck1 = _contact(y1, q1, l1)
+    f2, stuck2 = _contact(y3, q2, l2)
+    num, den = _add_mass(m1 * y0, m1, m2, y2)
+    needs = select(e1, True, select(e2, True, h * omega > _DENSE))  # e1 or e2 or a long step
+    return y0, y1, y2, y3, needs, f1, f2, stuck1, stuck2, num / den, y2 - y0
+
+
+@dual
+def _of_pattern(stuck1, stuck2, p0, p1, p2, p3):
+    """The value of the friction pattern (bit 0: mass 1 stuck, bit 1: mass 2) among p0 .. p3."""
+    return select(stuck1, select(stuck2, p3, p1), select(stuck2, p2, p0))
+
+
+def _coulomb_pair_arrays(*args):
+    """``_coulomb_pair`` on arrays (its numpy form): each element's pattern's coefficients by ``take``
+    (one array operation instead of the 28 ``_of_pattern``), then the same two functions."""
+    (x1, v1, x2, v2, f_a, mu1, mu2, m1, m2, k, c, g, body_length, boundary, scale_0, scale_1, h, omega) = args[:18]
+    coefficients = args[18:]
+    l1, l2, s1, st1, u1, s2, st2, u2 = _pair_modes(x1, v1, x2, v2, f_a, mu1, mu2, m1, m2, k, c, g, body_length,
+                                                   boundary, scale_0, scale_1)
+    pattern = select(st1, 1, 0) + select(st2, 2, 0)
+    chosen = take(pattern, [coefficients[28 * p:28 * p + 28] for p in range(4)])
+    return _pair_segment(x1, v1, x2, v2, f_a, k, c, m1, m2, h, omega, l1, l2, s1, st1, u1, s2, st2, u2, *chosen)
+
+
+@dual(arrays=_coulomb_pair_arrays)
+def _coulomb_pair(x1, v1, x2, v2, f_a, mu1, mu2, m1, m2, k, c, g, body_length, boundary, scale_0, scale_1, h, omega,
+                  a0_00, a0_01, a0_02, a0_03, a0_10, a0_11, a0_12, a0_13, a0_20, a0_21, a0_22, a0_23, a0_30,
+                  a0_31, a0_32, a0_33, b0_00, b0_01, b0_02, b0_10, b0_11, b0_12, b0_20, b0_21, b0_22, b0_30,
+                  b0_31, b0_32, a1_00, a1_01, a1_02, a1_03, a1_10, a1_11, a1_12, a1_13, a1_20, a1_21, a1_22,
+                  a1_23, a1_30, a1_31, a1_32, a1_33, b1_00, b1_01, b1_02, b1_10, b1_11, b1_12, b1_20, b1_21,
+                  b1_22, b1_30, b1_31, b1_32, a2_00, a2_01, a2_02, a2_03, a2_10, a2_11, a2_12, a2_13, a2_20,
+                  a2_21, a2_22, a2_23, a2_30, a2_31, a2_32, a2_33, b2_00, b2_01, b2_02, b2_10, b2_11, b2_12,
+                  b2_20, b2_21, b2_22, b2_30, b2_31, b2_32, a3_00, a3_01, a3_02, a3_03, a3_10, a3_11, a3_12,
+                  a3_13, a3_20, a3_21, a3_22, a3_23, a3_30, a3_31, a3_32, a3_33, b3_00, b3_01, b3_02, b3_10,
+                  b3_11, b3_12, b3_20, b3_21, b3_22, b3_30, b3_31, b3_32):
+    """One coulomb step of the two-mass body without its events, elementwise: ``(x1, v1, x2, v2,
+    needs_events, f1, f2, stuck1, stuck2, x_cm, elongation)``.  Where ``needs_events`` holds, an event
+    falls inside the step (or it is long enough to look inside it) and only ``_step_coulomb`` gives the
+    step; elsewhere these are what ``_step_coulomb``, ``_contact_outputs`` and ``_outputs`` give.
+    ``a<p>_<r><j>``, ``b<p>_<r><j>``: the ZOH map ``(Ad, Bd)`` of friction pattern p for the step h
+    (``WormDynamics._discrete``), chosen per element by the pattern at the start.  The batch engine
+    calls its C form (``orchestrator/batch_kernels.py``)."""
+    l1, l2, s1, st1, u1, s2, st2, u2 = _pair_modes(x1, v1, x2, v2, f_a, mu1, mu2, m1, m2, k, c, g, body_length,
+                                                   boundary, scale_0, scale_1)
+    return _pair_segment(
+        x1, v1, x2, v2, f_a, k, c, m1, m2, h, omega, l1, l2, s1, st1, u1, s2, st2, u2,
+        _of_pattern(st1, st2, a0_00, a1_00, a2_00, a3_00),
+        _of_pattern(st1, st2, a0_01, a1_01, a2_01, a3_01),
+        _of_pattern(st1, st2, a0_02, a1_02, a2_02, a3_02),
+        _of_pattern(st1, st2, a0_03, a1_03, a2_03, a3_03),
+        _of_pattern(st1, st2, a0_10, a1_10, a2_10, a3_10),
+        _of_pattern(st1, st2, a0_11, a1_11, a2_11, a3_11),
+        _of_pattern(st1, st2, a0_12, a1_12, a2_12, a3_12),
+        _of_pattern(st1, st2, a0_13, a1_13, a2_13, a3_13),
+        _of_pattern(st1, st2, a0_20, a1_20, a2_20, a3_20),
+        _of_pattern(st1, st2, a0_21, a1_21, a2_21, a3_21),
+        _of_pattern(st1, st2, a0_22, a1_22, a2_22, a3_22),
+        _of_pattern(st1, st2, a0_23, a1_23, a2_23, a3_23),
+        _of_pattern(st1, st2, a0_30, a1_30, a2_30, a3_30),
+        _of_pattern(st1, st2, a0_31, a1_31, a2_31, a3_31),
+        _of_pattern(st1, st2, a0_32, a1_32, a2_32, a3_32),
+        _of_pattern(st1, st2, a0_33, a1_33, a2_33, a3_33),
+        _of_pattern(st1, st2, b0_00, b1_00, b2_00, b3_00),
+        _of_pattern(st1, st2, b0_01, b1_01, b2_01, b3_01),
+        _of_pattern(st1, st2, b0_02, b1_02, b2_02, b3_02),
+        _of_pattern(st1, st2, b0_10, b1_10, b2_10, b3_10),
+        _of_pattern(st1, st2, b0_11, b1_11, b2_11, b3_11),
+        _of_pattern(st1, st2, b0_12, b1_12, b2_12, b3_12),
+        _of_pattern(st1, st2, b0_20, b1_20, b2_20, b3_20),
+        _of_pattern(st1, st2, b0_21, b1_21, b2_21, b3_21),
+        _of_pattern(st1, st2, b0_22, b1_22, b2_22, b3_22),
+        _of_pattern(st1, st2, b0_30, b1_30, b2_30, b3_30),
+        _of_pattern(st1, st2, b0_31, b1_31, b2_31, b3_31),
+        _of_pattern(st1, st2, b0_32, b1_32, b2_32, b3_32))
+
 
 _ADVANCE = {}
 _KITS = {}
@@ -217,17 +357,18 @@ class WormDynamics:
             self._disc[key] = d
         return d
 
-    def _discrete_any(self, pattern, h: float):
-        """``_discrete`` for one friction pattern, or for an array of patterns (one per point)."""
-        if is_scalar(pattern):
-            return self._discrete(pattern, h)
-        key = ("stacked", h)
-        table = self._disc.get(key)
-        if table is None:
-            table = [sum(self._discrete(p, h)[0], ()) + sum(self._discrete(p, h)[1], ()) for p in range(4)]
-            self._disc[key] = table
-        c = take(pattern, table)  # 28 coefficients, each an array over the points
-        return [c[4 * i:4 * i + 4] for i in range(4)], [c[16 + 3 * i:19 + 3 * i] for i in range(4)]
+    def coulomb_pair_arguments(self, h: float):
+        """The arguments of ``_coulomb_pair`` for a coulomb step of h of this two-mass body (floats, or
+        arrays over the points of a batch): its state, inputs, parameters and the ZOH maps of its four
+        friction patterns (``_discrete``, each ``Ad`` then ``Bd`` row by row)."""
+        key = ("pair", h)
+        coefficients = self._disc.get(key)
+        if coefficients is None:
+            coefficients = tuple(v for p in range(4) for d in self._discrete(p, h) for row in d for v in row)
+            self._disc[key] = coefficients
+        return (self.x1, self.v1, self.x2, self.v2, self.f_a, self.mu1, self.mu2, self.m1, self.m2, self.k, self.c,
+                self.g, self.body_length, self.surface_boundary, self.surface_scale_0, self.surface_scale_1, h,
+                self._omega) + coefficients
 
     # ------------------------------------------------------------- helpers
     def _state(self):
@@ -241,27 +382,25 @@ class WormDynamics:
         get = _kit(self.n).forces
         return [self.f_a] if get is None else list(get(self))
 
-    def _scale(self, position: float) -> float:
-        return select(position < self.surface_boundary, self.surface_scale_0, self.surface_scale_1)
-
     def friction_limits(self):
         """mu_i m_i g times the surface factor under each mass, at the current state."""
         g, bl = self.g, self.body_length
+        bound, s0, s1 = self.surface_boundary, self.surface_scale_0, self.surface_scale_1
         kit = _kit(self.n)
         mu, m, x = kit.mu(self), kit.m(self), kit.x(self)
-        out = [mu[0] * m[0] * g * self._scale(x[0])]
+        out = [_friction_limit(mu[0], m[0], g, x[0], bound, s0, s1)]
         for i in range(1, self.n):
             at = bl if i == 1 else i * bl
-            out.append(mu[i] * m[i] * g * self._scale(at + x[i]))
+            out.append(_friction_limit(mu[i], m[i], g, at + x[i], bound, s0, s1))
         return out
 
     def _applied(self, x, fa):
         """Non-friction forces on each mass (springs, dampers, actuators)."""
-        n = self.n
+        n, k, c = self.n, self.k, self.c
         out = [None] * n
+        link = _link_forces.float_form  # arithmetic only: floats or arrays
         for j in range(n - 1):
-            s = -self.k * (x[2 * j] - x[2 * j + 2]) - self.c * (x[2 * j + 1] - x[2 * j + 3])
-            back, fwd = s - fa[j], -s + fa[j]
+            back, fwd = link(x[2 * j], x[2 * j + 1], x[2 * j + 2], x[2 * j + 3], fa[j], k, c)
             out[j] = back if out[j] is None else out[j] + back
             out[j + 1] = fwd
         return out
@@ -271,8 +410,7 @@ class WormDynamics:
         m, x = kit.m(self), kit.x(self)
         num, den = m[0] * x[0], m[0]
         for i in range(1, self.n):
-            num = num + m[i] * x[i]
-            den = den + m[i]
+            num, den = _add_mass(num, den, m[i], x[i])
         self.x_cm = num / den
         self.__dict__.update(zip(self._el_names, [x[j + 1] - x[j] for j in range(self.n - 1)]))
 
@@ -301,45 +439,46 @@ class WormDynamics:
         remaining = h
         release = [0.0] * n
         hold = [False] * n
+        slide = _slide.float_form
+        app_x = None  # the applied forces at x, when known (for the contact outputs)
         for _ in range(_MAX_EVENTS):
             app = self._applied(x, fa)
             # a mass that stopped at once after starting to slide sits at the edge of its friction
             # cone with the applied force turning back inside: it sticks (else it would start and stop
             # again and again, a Zeno chatter; a real breakaway is still found by the stuck segment)
-            modes = [(0.0, True) if hold[i] else _slide.float_form(x[2 * i + 1], app[i], limits[i], release[i])
-                     for i in range(n)]
-            release = [0.0] * n
-            hold = [False] * n
-            dirs, stuck = tuple(md[0] for md in modes), tuple(md[1] for md in modes)
-            u = tuple(fa) + tuple(0.0 if stuck[i] else dirs[i] * limits[i] for i in range(n))
+            dirs, stuck, friction = [0.0] * n, [True] * n, [0.0] * n
             pattern = 0
             for i in range(n):
+                if not hold[i]:
+                    dirs[i], stuck[i], friction[i] = slide(x[2 * i + 1], app[i], limits[i], release[i])
                 if stuck[i]:
                     pattern |= 1 << i
-            a, b = self._mode(pattern)
+            release = [0.0] * n
+            hold = [False] * n
+            u = tuple(fa) + tuple(friction)
             evaluate = None
             if remaining == h:
                 y = self._advance(self._discrete(pattern, h), x, u)
             else:
-                evaluate = self._solution(a, b, x, u, remaining, pattern)
+                evaluate = self._solution(*self._mode(pattern), x, u, remaining, pattern)
                 y = evaluate(remaining)
             flags, app_y = self._event_flags_float(y, fa, dirs, stuck, limits)
             events = self._events(flags, app_y, dirs, stuck) if True in flags else None
             if not events and remaining * self._omega > _DENSE:
                 # long segment: a velocity may cross zero and come back inside it; look inside,
                 # at points no further apart than omega dt = _DENSE
-                evaluate = evaluate or self._solution(a, b, x, u, remaining, pattern)
+                evaluate = evaluate or self._solution(*self._mode(pattern), x, u, remaining, pattern)
                 n_look = math.ceil(remaining * self._omega / _DENSE)
                 for j in range(1, n_look):
-                    flags, app_y = self._event_flags_float(evaluate(remaining * j / n_look), fa, dirs, stuck, limits)
+                    flags, app_j = self._event_flags_float(evaluate(remaining * j / n_look), fa, dirs, stuck, limits)
                     if True in flags:
-                        events = self._events(flags, app_y, dirs, stuck)
+                        events = self._events(flags, app_j, dirs, stuck)
                         break
             if not events:
-                x = y
+                x, app_x = y, app_y
                 break
             if evaluate is None:
-                evaluate = self._solution(a, b, x, u, remaining, pattern)
+                evaluate = self._solution(*self._mode(pattern), x, u, remaining, pattern)
             tau, which = self._first_event(evaluate, fa, dirs, stuck, limits, remaining, events)
             started_at_rest = [x[2 * i + 1] == 0.0 for i in range(n)]
             x = evaluate(tau)
@@ -357,14 +496,16 @@ class WormDynamics:
             raise ValueError(f"more than {_MAX_EVENTS} stick/slip events inside one step of {h:g} s (the "
                              f"masses chatter); take a smaller communication step")
         self._set_state(x)
-        self._contact_outputs(x, fa, limits)
+        self._contact_outputs(x, fa, limits, app_x)
 
-    def _contact_outputs(self, x, fa, limits) -> None:
-        """f_i, stuck_i for state x: the holding force of a stuck mass, mu m g of a sliding one."""
-        app = self._applied(x, fa)
+    def _contact_outputs(self, x, fa, limits, app=None) -> None:
+        """f_i, stuck_i for state x (``app``: the applied forces at x, if known): the holding force of a
+        stuck mass, mu m g of a sliding one."""
+        if app is None:
+            app = self._applied(x, fa)
         for i, (name_f, name_s) in enumerate(zip(self._f_names, self._stuck_names)):
-            s, st = _slide(x[2 * i + 1], app[i], limits[i], 0.0)  # floats (the FMU) or arrays
-            setattr(self, name_f, select(st, app[i], s * limits[i]))
+            f, st = _contact(x[2 * i + 1], app[i], limits[i])  # floats (the FMU) or arrays
+            setattr(self, name_f, f)
             setattr(self, name_s, as_int(st))
 
     def _event_flags(self, y, fa, dirs, stuck, limits):
@@ -373,7 +514,7 @@ class WormDynamics:
         app = self._applied(y, fa)
         flags = []
         for i in range(self.n):  # a loop, not a comprehension: the float form then makes no closure
-            flags.append(select(stuck[i], abs(app[i]) > limits[i], dirs[i] * y[2 * i + 1] < 0.0))
+            flags.append(_event(stuck[i], dirs[i], app[i], limits[i], y[2 * i + 1]))
         return flags, app
 
     _event_flags_float = float_form(_event_flags)
@@ -383,23 +524,6 @@ class WormDynamics:
         """The events that ``_event_flags`` found (one point), as a list of (mass, kind, direction)."""
         return [(i, "breakaway", _sign(app[i])) if stuck[i] else (i, "stop", dirs[i])
                 for i, flag in enumerate(flags) if flag]
-
-    def coulomb_segment(self, h: float):
-        """The coulomb step as one segment in the modes at its start, elementwise (a batch of points):
-        ``(y, limits, needs_events)``.  Where ``needs_events`` holds, an event falls inside the step (or
-        the step is long enough to look inside it) and only ``_step_coulomb`` gives the step; elsewhere
-        ``y`` is the state ``_step_coulomb`` ends at (its first segment, without events).  Two masses."""
-        x = [self.x1, self.v1, self.x2, self.v2]
-        fa = self._forces()
-        limits = l1, l2 = self.friction_limits()
-        app = self._applied(x, fa)
-        s1, st1 = _slide(x[1], app[0], l1, 0.0)
-        s2, st2 = _slide(x[3], app[1], l2, 0.0)
-        u = (fa[0], select(st1, 0.0, s1 * l1), select(st2, 0.0, s2 * l2))
-        pattern = select(st1, 1, 0) + select(st2, 2, 0)
-        y = self._advance(self._discrete_any(pattern, h), x, u)
-        (e1, e2), _ = self._event_flags(y, fa, (s1, s2), (st1, st2), limits)
-        return y, limits, logical_or(logical_or(e1, e2), h * self._omega > _DENSE)
 
     def _first_event(self, evaluate, fa, dirs, stuck, limits, remaining, events):
         """Earliest event time in (0, remaining] by bracketing and Illinois regula falsi."""
