@@ -76,8 +76,23 @@ def _bodies(n, **params):
     return out
 
 
-def test_coulomb_body_on_arrays_equals_each_scalar_body_through_stick_slip_and_a_surface_map():
+def _body_kernel(path):
+    """The coulomb body step's kernel of the batch for ``path``: its C form, or None (numpy)."""
+    from orchestrator import batch_kernels
+
+    if path == "numpy":
+        return None
+    kernel = batch_kernels.body()
+    if kernel is None:
+        pytest.skip(f"no C form of the body: {batch_kernels.body_reason()}")
+    return kernel
+
+
+@pytest.mark.parametrize("path", ["C form", "numpy"])
+def test_coulomb_body_on_arrays_equals_each_scalar_body_through_stick_slip_and_a_surface_map(path):
     from orchestrator.batch_events import body_step_coulomb
+
+    kernel = _body_kernel(path)
 
     params = dict(m1=0.18, m2=0.18, k=452.0, c=5.0, friction_model=0, surface_boundary=-0.004,
                   surface_scale_0=1.0, surface_scale_1=0.4)
@@ -95,7 +110,7 @@ def test_coulomb_body_on_arrays_equals_each_scalar_body_through_stick_slip_and_a
             b.f_a, b.mu1, b.mu2 = float(fa[j]), float(mu1[j]), float(mu2[j])
             b.step(t, H)
         batch.f_a, batch.mu1, batch.mu2 = fa, mu1, mu2
-        fallbacks += body_step_coulomb(batch, twins, t, H)
+        fallbacks += body_step_coulomb(batch, twins, t, H, kernel)
         for name in ("x1", "v1", "x2", "v2", "f1", "f2", "stuck1", "stuck2", "x_cm", "elongation"):
             got = np.broadcast_to(getattr(batch, name), (len(amp),)).tolist()
             assert got == [getattr(b, name) for b in scalars], (n, name)
@@ -155,6 +170,36 @@ def test_closed_loop_batch_sweep_equals_the_fmu_binaries_point_for_point(fmu_dir
             "controller.p_ref_central_2": "2.6 psi", "controller.p_ref_central_3": "2.6 psi"}]
     got = run_batch(sc, pts, list(FINALS), None, fmu_dir)[0]
     assert {c: repr(got[c]) for c in FINALS} == {c: fmu[1][c] for c in FINALS}
+
+
+def test_closed_loop_batch_steps_the_body_through_its_c_form_once_a_step(fmu_dir, tmp_path, monkeypatch):
+    """The batch takes the C form of ``_coulomb_pair`` (a spy counts its calls), and its points still
+    equal the FMU binaries; with WORM_BATCH_C=0 it takes none."""
+    from orchestrator import batch_kernels
+    from orchestrator.batch import run_batch
+    from orchestrator.sweep import run_sweep
+    from tests.helpers import sweep_rows
+
+    kernel = _body_kernel("C form")
+    calls = []
+
+    def spy(*args):
+        calls.append(len(args))
+        return kernel(*args)
+
+    monkeypatch.setattr(batch_kernels, "body", lambda: spy)
+    sc = _closed_loop_sweep(tmp_path, SURFACE, stop_time=1.0)
+    fmu = sweep_rows(run_sweep(sc, tmp_path / "fmu", workers=1, fmu_dir=fmu_dir, batch=False))
+    pts = [{"controller.protrusion_time": pt, "controller.stance_time": st,
+            "controller.p_ref_central_2": pc, "controller.p_ref_central_3": pc}
+           for pt, st, pc in ((1.6, 2.4, "3 psi"), (0.35, 0.5, "2.6 psi"), (0.5, 0.45, "3.2 psi"), (0.25, 0.6, "3 psi"))]
+    got = run_batch(sc, pts, list(FINALS), None, fmu_dir)
+    assert len(calls) == 1000 and set(calls) == {18 + 4 * 28}  # one call a step, every argument
+    for i, row in enumerate(got):
+        assert {c: repr(row[c]) for c in FINALS} == {c: fmu[i][c] for c in FINALS}, i
+    monkeypatch.undo()
+    monkeypatch.setenv(batch_kernels.ENV, "0")
+    assert batch_kernels.body() is None and batch_kernels.body_path() == "numpy: WORM_BATCH_C=0"
 
 
 def test_eligible_says_what_is_covered_and_refuses_the_rest_with_the_reason(fmu_dir, tmp_path):
