@@ -388,11 +388,18 @@ class WormDynamics:
         bound, s0, s1 = self.surface_boundary, self.surface_scale_0, self.surface_scale_1
         kit = _kit(self.n)
         mu, m, x = kit.mu(self), kit.m(self), kit.x(self)
-        out = [_friction_limit(mu[0], m[0], g, x[0], bound, s0, s1)]
-        for i in range(1, self.n):
-            at = bl if i == 1 else i * bl
-            out.append(_friction_limit(mu[i], m[i], g, at + x[i], bound, s0, s1))
-        return out
+        # the float form first: exact for floats (the FMU) and for arrays wherever the surface choice is
+        # one for all points; a choice over an array of positions raises, and the elementwise form does it
+        for limit in (_friction_limit.float_form, _friction_limit):
+            try:
+                out = [limit(mu[0], m[0], g, x[0], bound, s0, s1)]
+                for i in range(1, self.n):
+                    at = bl if i == 1 else i * bl
+                    out.append(limit(mu[i], m[i], g, at + x[i], bound, s0, s1))
+                return out
+            except ValueError:  # "the truth value of an array ... is ambiguous"
+                if limit is _friction_limit:
+                    raise
 
     def _applied(self, x, fa):
         """Non-friction forces on each mass (springs, dampers, actuators)."""
@@ -409,8 +416,9 @@ class WormDynamics:
         kit = _kit(self.n)
         m, x = kit.m(self), kit.x(self)
         num, den = m[0] * x[0], m[0]
+        add = _add_mass.float_form  # arithmetic only: floats or arrays
         for i in range(1, self.n):
-            num, den = _add_mass(num, den, m[i], x[i])
+            num, den = add(num, den, m[i], x[i])
         self.x_cm = num / den
         self.__dict__.update(zip(self._el_names, [x[j + 1] - x[j] for j in range(self.n - 1)]))
 
