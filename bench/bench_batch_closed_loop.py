@@ -6,7 +6,8 @@ target: >= 10x), a list of gait timings and central pressures.  Rows:
 
 ``binary``   ``worm-cosim sweep --no-batch --workers 1`` (the FMU binaries through fmpy, one process)
 ``batch``    ``worm-cosim sweep --batch --workers 1`` (all points stepped together: numpy, and the plant's
-             RK4 substeps through their C forms, ``orchestrator/batch_kernels.py``; ``--numpy``: numpy only)
+             RK4 substeps and the body's coulomb step through their C forms, ``orchestrator/batch_kernels.py``;
+             ``--numpy``: numpy only)
 
 both through ``run_sweep`` in this process (what the CLI calls), the same points, and the results
 are checked equal bit for bit.  ``--scale K1,K2,...`` then times the batch engine alone at other
@@ -179,7 +180,7 @@ def main():
     ap.add_argument("--base", default=None, help="compare the batch engine alone with the checkout at this path")
     ap.add_argument("--repeat", type=int, default=3, help="runs per engine with --base (default 3)")
     ap.add_argument("--numpy", action="store_true",
-                    help="the plant's substeps in numpy, not their C forms (WORM_BATCH_C=0)")
+                    help="the plant's substeps and the body's step in numpy, not their C forms (WORM_BATCH_C=0)")
     args = ap.parse_args()
     if args.numpy:
         os.environ["WORM_BATCH_C"] = "0"
@@ -194,7 +195,8 @@ def main():
     os.environ.setdefault("WORM_FMU_DIR", str(fmu_dir))  # for the runs of the batch engine alone
     from orchestrator import batch_kernels
 
-    print(f"the batch engine's plant substeps: {batch_kernels.path()}")
+    print(f"the batch engine's plant substeps: {batch_kernels.path()}; its coulomb body step: "
+          f"{batch_kernels.body_path()}")
     tmp = Path(tempfile.mkdtemp(prefix="bench_batch_cl_"))
     try:
         sc = _scenario(tmp, args.points, args.stop_time, args.pwm)
