@@ -119,6 +119,27 @@ def test_coulomb_body_on_arrays_equals_each_scalar_body_through_stick_slip_and_a
     assert sum(b.stuck1 for b in scalars) > 0 and sum(b.events for b in scalars) > 50
 
 
+@pytest.mark.parametrize("path", ["C form", "numpy"])
+def test_coulomb_body_steps_long_enough_to_look_inside_go_to_the_scalar_event_loop(path):
+    """omega h > 0.2 (here ~1.8): ``_coulomb_pair`` flags every point, and each takes the scalar step."""
+    from orchestrator.batch_events import body_step_coulomb
+
+    kernel = _body_kernel(path)
+    h, fa = 0.02, [19.0, 5.0, 0.0]
+    scalars, twins = _bodies(3, friction_model=0), _bodies(3, friction_model=0)
+    batch = stack(_bodies(3, friction_model=0))
+    for n in range(60):
+        mu1 = [1.0 if (n // 10 + j) % 2 else 0.1 for j in range(3)]
+        for j, b in enumerate(scalars):
+            b.f_a, b.mu1, b.mu2 = fa[j], mu1[j], 1.1 - mu1[j]
+            b.step(n * h, h)
+        batch.f_a, batch.mu1, batch.mu2 = np.array(fa), np.array(mu1), 1.1 - np.array(mu1)
+        assert body_step_coulomb(batch, twins, n * h, h, kernel) == 3
+        for name in ("x1", "v1", "x2", "v2", "f1", "f2", "stuck1", "stuck2", "x_cm", "elongation"):
+            assert np.broadcast_to(getattr(batch, name), (3,)).tolist() == [getattr(b, name) for b in scalars], (n, name)
+    assert len({b.x1 for b in scalars}) == 3
+
+
 def _closed_loop_sweep(tmp_path, extra="", stop_time=1.0, pwm="averaged"):
     from tests.conftest import SCENARIOS
 
