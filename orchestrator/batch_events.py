@@ -39,7 +39,7 @@ def body_step_coulomb(body, scalars: List, t: float, h: float, kernel=None) -> i
     body.f1, body.f2, body.stuck1, body.stuck2 = contact
     x_cm, elongation = _column(out[9], k), _column(out[10], k)
     body.x_cm, body.elongation = x_cm, elongation
-    idx = np.flatnonzero(np.broadcast_to(out[4], (k,)))
+    idx = np.flatnonzero(_column(out[4], k))
     for j in idx.tolist():
         s = scalars[j]
         for n, v in zip(_BODY_STATE, x0):
