@@ -282,3 +282,44 @@ def test_elementwise_rounding_and_transcendentals_on_arrays_equal_pythons(monkey
         assert ew.log(ps).tolist() == [math.log(p) for p in ps]
         assert ew.expm1(-1e-3 / ps).tolist() == [math.expm1(-1e-3 / p) for p in ps]
         assert ew.sin(ps).tolist() == [math.sin(p) for p in ps]
+
+
+def test_the_two_mass_zoh_rows_of_coulomb_pair_are_the_fmus_advance_bit_for_bit():
+    """``_pair_segment`` writes the four rows of ``x+ = Ad x + Bd u`` out for its C form; they are the
+    FMU's unrolled map (``_advance_function``, left to right) on any values, signed zeros included,
+    in its float form, its numpy form and its C form."""
+    from fmus.common import c_form
+    from fmus.worm_dynamics import model
+
+    rng = random.Random(11)
+    pool = [0.0, -0.0, 1.0, -1.0, 1e-300, 3e300]
+
+    def value():
+        return rng.choice(pool) if rng.random() < 0.3 else rng.uniform(-2.0, 2.0) * 10.0 ** rng.randint(-8, 3)
+
+    advance = model._advance_function(4, 4, 3)
+    cases = []
+    for _ in range(400):
+        ad = [[value() for _ in range(4)] for _ in range(4)]
+        bd = [[value() for _ in range(3)] for _ in range(4)]
+        x, u = [value() for _ in range(4)], [value() for _ in range(3)]
+        cases.append((ad, bd, x, u, advance((ad, bd), x, u)))
+
+    def args(ad, bd, x, u):  # state, f_a, k, c, m1, m2, h, omega, l1, l2, s1, st1, u1, s2, st2, u2, a.., b..
+        return (*x, u[0], 452.0, 5.0, 0.18, 0.18, 1e-3, 90.0, 1.0, 1.0, 1.0, False, u[1], 1.0, False, u[2],
+                *sum(ad, []), *sum(bd, []))
+
+    kernel = c_form.compile(model._pair_segment)
+    columns = [np.array(col) for col in zip(*(args(*c[:4]) for c in cases))]
+    for name, got in (("float form", [model._pair_segment(*args(*c[:4]))[:4] for c in cases]),
+                      ("numpy", list(zip(*_quiet(model._pair_segment, columns)[:4]))),
+                      ("C form", list(zip(*kernel(*columns)[:4])) if kernel is not None else None)):
+        if got is None:
+            continue
+        for (*_, want), g in zip(cases, got):
+            assert [float(v).hex() for v in g] == [float(v).hex() for v in want], name
+
+
+def _quiet(fn, columns):
+    with np.errstate(all="ignore"):  # the huge values overflow to inf, as in the float form
+        return fn(*columns)
