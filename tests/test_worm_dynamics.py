@@ -267,3 +267,25 @@ def test_paper_loop_initial_outputs_are_kinetic_friction_of_the_start_velocities
     w = body(friction_model=PAPER, v1_start=-0.2, v2_start=0.3, mu1=0.5, mu2=0.25, m1=0.1, m2=0.2)
     assert (w.f1, w.f2) == pytest.approx((-0.5 * 0.1 * w.g, 0.25 * 0.2 * w.g), rel=1e-14)
     assert (w.stuck1, w.stuck2) == (0, 0)
+
+
+@pytest.mark.parametrize("horizon", [1e-3, 2e-2, 0.1])  # the Taylor series and, past norm1(A) h = 8, the nodes
+def test_one_row_of_the_exact_solution_is_that_row_of_the_whole_bit_for_bit(horizon):
+    """The event solver finds a mass's stop from its velocity alone (``evaluate.row``); that must be
+    the very number the whole state's evaluation gives, or the FMU's events would move."""
+    import random
+
+    body = WormDynamics()
+    body.friction_model = COULOMB
+    body.initialize(0.0)
+    rng = random.Random(3)
+    for pattern in range(4):
+        a, b = body._mode(pattern)
+        x = [rng.uniform(-1e-2, 1e-2), rng.uniform(-0.1, 0.1), rng.uniform(-1e-2, 1e-2), rng.uniform(-0.1, 0.1)]
+        u = (rng.uniform(-3, 3), rng.uniform(-1, 1), rng.uniform(-1, 1))
+        evaluate = body._solution(a, b, x, u, horizon, pattern)
+        for j in range(41):
+            tau = horizon * j / 40 * (1.0 - 1e-3 * rng.random())
+            whole = evaluate(tau)
+            for r in range(4):
+                assert evaluate.row(tau, r).hex() == whole[r].hex(), (pattern, tau, r)

@@ -542,9 +542,9 @@ class WormDynamics:
         candidates = list(events) + [(i, "breakaway" if stuck[i] else "stop", 0.0 if stuck[i] else dirs[i])
                                      for i in range(self.n) if i not in found and (stuck[i] or dirs[i])]
         for i, kind, sgn in candidates:
-            if kind == "stop":
-                def g(tau, i=i, s=sgn):
-                    return s * evaluate(tau)[2 * i + 1]
+            if kind == "stop":  # only the mass's velocity: its row of the solution alone
+                def g(tau, r=2 * i + 1, s=sgn):
+                    return s * evaluate.row(tau, r)
             elif sgn:
                 def g(tau, i=i, s=sgn):
                     return limits[i] - s * self._applied(evaluate(tau), fa)[i]
@@ -576,14 +576,14 @@ class WormDynamics:
                 terms.append(d)
                 d = [sum(aij * dj for aij, dj in zip(row, d)) for row in a]
 
+            cols = list(zip(*terms))  # row r of every term
+            counts = range(1, len(terms) + 1)
+
             def evaluate(tau):
-                out = list(x)
-                c = 1.0
-                for n, dn in enumerate(terms, start=1):
-                    c *= tau / n
-                    for r in range(len(out)):
-                        out[r] += c * dn[r]
-                return out
+                return _series(x, cols, counts, tau)
+
+            def row(tau, r):
+                return _series_row(x[r], cols[r], _coefficients(counts, tau))
         else:
             # a long horizon (a coarse step): exact states at nodes dt apart (one ZOH exponential for
             # all of them), and the same Taylor series from the node below tau; one matrix exponential
@@ -616,22 +616,49 @@ class WormDynamics:
                     for _ in range(n_terms):
                         t.append(d)
                         d = [sum(aij * dj for aij, dj in zip(row, d)) for row in a]
-                    cache[k] = t
+                    t = cache[k] = list(zip(*t))  # row r of every term
                 return t
+
+            counts = range(1, n_terms + 1)
 
             def evaluate(tau):
                 k = min(k_nodes, max(0, int(tau / dt)))
                 s_ = tau - k * dt
-                out = list(nodes[k])
                 if s_ == 0.0:
-                    return out
-                c = 1.0
-                for n, dn in enumerate(node_terms(k), start=1):
-                    c *= s_ / n
-                    for i in range(len(out)):
-                        out[i] += c * dn[i]
-                return out
+                    return list(nodes[k])
+                return _series(nodes[k], node_terms(k), counts, s_)
+
+            def row(tau, r):
+                k = min(k_nodes, max(0, int(tau / dt)))
+                s_ = tau - k * dt
+                if s_ == 0.0:
+                    return nodes[k][r]
+                return _series_row(nodes[k][r], node_terms(k)[r], _coefficients(counts, s_))
+        evaluate.row = row  # one component of x(tau): what evaluate(tau)[r] is, computed alone
         return evaluate
+
+
+def _coefficients(counts, tau):
+    """The Taylor coefficients tau^n/n! for n in ``counts`` (1, 2, ...), as ``c_n = c_(n-1) (tau / n)``."""
+    cs = []
+    c = 1.0
+    for n in counts:
+        c *= tau / n
+        cs.append(c)
+    return cs
+
+
+def _series_row(acc, col, cs):
+    """One row of ``_series``: ``acc + c_1 d_1 + c_2 d_2 + ...`` summed in the order of n."""
+    for cn, dn in zip(cs, col):
+        acc += cn * dn
+    return acc
+
+
+def _series(x, cols, counts, tau):
+    """``x + sum_n tau^n/n! d_n`` row by row (``cols[r]``: row r of d_1, d_2, ...)."""
+    cs = _coefficients(counts, tau)
+    return [_series_row(acc, col, cs) for acc, col in zip(x, cols)]
 
 
 def _root(g, lo: float, hi: float, n: int = 8) -> float:
