@@ -19,6 +19,7 @@ from typing import Optional, Tuple
 ENV = "WORM_BATCH_C"
 
 _plant = None     # (rk4, three_pressures) once made
+_controller = None  # [the C form of _three_pids or None] once made
 _reason = ""
 
 
@@ -39,6 +40,24 @@ def plant() -> Tuple[Optional[object], Optional[object]]:
         else:
             _plant, _reason = (rk4, three), ""
     return _plant
+
+
+def controller():
+    """The C form of the controller's ``_three_pids`` (``fmus.controller.model``: the three PIDs'
+    ``pid_law`` over arrays, one call a step), or None (see ``reason()``)."""
+    global _controller, _reason
+    if os.environ.get(ENV, "").strip() == "0":
+        _reason = f"{ENV}=0"
+        return None
+    if _controller is None:
+        from fmus.common import c_form
+        from fmus.controller import model
+
+        kernel = c_form.compile(model._three_pids)
+        _controller = [kernel]
+        if kernel is None:
+            _reason = c_form.reason() or "the C form could not be made"
+    return _controller[0]
 
 
 def reason() -> str:

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 
-from fmus.common.elementwise import any_, choose, expm1, float_form, floor, key_of, round9, select, sin
+from fmus.common.elementwise import any_, choose, dual, expm1, floor, key_of, round9, select, sin
 from fmus.controller.variables import ACTUATORS, TABLE
 
 FEEDFORWARD, PID_GAIT = 0, 1
@@ -47,8 +47,40 @@ SOURCE, FOLLOWER = 0, 1
 TWO_PI = 2.0 * math.pi
 
 
+@dual
+def pid_law(e, y, i, d, y_prev, kp_prev, kp, ki, kd, tf, lo, hi, h, aw):
+    """One step of the PID law of the module's docstring at the error ``e = r - y`` and the measurement
+    ``y``, from the state (i, d, y_prev, kp_prev): the state (i, d) after it, v and the duty u.
+
+    ``kp_prev != kp``: the bumpless change of kp (I moves by (kp_prev - kp) e; kp_prev = kp on the
+    first step, and y_prev = y).  ``aw`` is the anti-windup gain 1 - exp(-h/tt), read only where
+    ki != 0 (P or PD: nothing to wind up, and nothing to unwind).  The FMU runs its float form
+    (``PID.update``); the batch engine its C form for the three actuators at once (``_pid_gait``)."""
+    i = select(kp != kp_prev, i + (kp_prev - kp) * e, i)  # bumpless (rare)
+    d = (tf * d - kd * (y - y_prev)) / (tf + h)
+    v = kp * e + i + d
+    u = select(v < lo, lo, select(v > hi, hi, v))
+    i = select(ki != 0.0, i + (ki * h * e + aw * (u - v)), i)
+    return i, d, v, u
+
+
+_pid_law_float = pid_law.float_form
+
+
+@dual
+def _three_pids(r0, r1, r2, y0, y1, y2, i0, d0, yp0, kpp0, kp0, ki0, kd0, aw0, i1, d1, yp1, kpp1, kp1, ki1, kd1,
+                aw1, i2, d2, yp2, kpp2, kp2, ki2, kd2, aw2, tf, lo, hi, h):
+    """``pid_law`` of the rear, central and front PIDs at the references r and the measurements y:
+    their (i, d, v, u), in that order.  The batch engine runs its C form (one call a step for the K
+    points: ``Controller._compute``, ``orchestrator/batch_kernels.py``)."""
+    i0, d0, v0, u0 = pid_law(r0 - y0, y0, i0, d0, yp0, kpp0, kp0, ki0, kd0, tf, lo, hi, h, aw0)
+    i1, d1, v1, u1 = pid_law(r1 - y1, y1, i1, d1, yp1, kpp1, kp1, ki1, kd1, tf, lo, hi, h, aw1)
+    i2, d2, v2, u2 = pid_law(r2 - y2, y2, i2, d2, yp2, kpp2, kp2, ki2, kd2, tf, lo, hi, h, aw2)
+    return i0, d0, v0, u0, i1, d1, v1, u1, i2, d2, v2, u2
+
+
 class PID:
-    """One discrete PID with filtered derivative, saturation and anti-windup."""
+    """One discrete PID with filtered derivative, saturation and anti-windup (the law: ``pid_law``)."""
 
     __slots__ = ("i", "d", "y_prev", "kp_prev", "v", "u", "_aw_key", "_aw")
 
@@ -65,33 +97,29 @@ class PID:
     def update(self, r, y, kp, ki, kd, tf, tt, lo, hi, h):
         """One step; every argument but h may be a float or an array (a batch of points, elementwise)."""
         e = r - y
+        if self.y_prev is None:  # the first step
+            self.y_prev, self.kp_prev = y, kp
         if (type(e) is float and type(self.i) is float and type(self.d) is float and type(kp) is float
                 and type(ki) is float and type(kd) is float and type(tf) is float and type(tt) is float
-                and type(lo) is float and type(hi) is float):  # one point (the FMU)
-            return self._update_float(e, y, kp, ki, kd, tf, tt, lo, hi, h, tt)  # a float is its own key
-        return self._update(e, y, kp, ki, kd, tf, tt, lo, hi, h, key_of(tt))
+                and type(lo) is float and type(hi) is float):  # one point (the FMU): the law's float form
+            if ki != 0.0 and self._aw_key != (h, tt):  # a float is its own key
+                self._aw_key, self._aw = (h, tt), -math.expm1(-h / tt)
+            self.i, self.d, self.v, self.u = _pid_law_float(e, y, self.i, self.d, self.y_prev, self.kp_prev, kp, ki,
+                                                            kd, tf, lo, hi, h, self._aw)
+        else:
+            self.i, self.d, self.v, self.u = pid_law(e, y, self.i, self.d, self.y_prev, self.kp_prev, kp, ki, kd, tf,
+                                                     lo, hi, h, self.anti_windup(ki, tt, h))
+        self.kp_prev, self.y_prev = kp, y
+        return self.u
 
-    def _update(self, e, y, kp, ki, kd, tf, tt, lo, hi, h, tt_key):
-        """``update`` with the error ``e = r - y``, elementwise (``tt_key``: ``tt`` as a cache key).  The
-        FMU runs its float form, ``_update_float`` (the same source with the masks read as plain
-        branches: ``float_form``)."""
-        if self.kp_prev is not None and any_(kp != self.kp_prev):  # bumpless change of kp (rare)
-            self.i = select(kp != self.kp_prev, self.i + (self.kp_prev - kp) * e, self.i)
-        self.kp_prev = kp
-        if self.y_prev is None:
-            self.y_prev = y
-        self.d = (tf * self.d - kd * (y - self.y_prev)) / (tf + h)
-        self.y_prev = y
-        v = kp * e + self.i + self.d
-        u = select(v < lo, lo, select(v > hi, hi, v))
-        if any_(ki != 0.0):  # no integrator (P or PD): nothing to wind up, and nothing to unwind
-            if self._aw_key != (h, tt_key):
-                self._aw_key, self._aw = (h, tt_key), -expm1(-h / tt)
-            self.i = select(ki != 0.0, self.i + (ki * h * e + self._aw * (u - v)), self.i)
-        self.v, self.u = v, u
-        return u
-
-    _update_float = float_form(_update)
+    def anti_windup(self, ki, tt, h):
+        """The gain 1 - exp(-h/tt) of ``pid_law`` (cached on (h, tt); for floats or arrays), made only
+        where some ki != 0."""
+        if any_(ki != 0.0):
+            key = (h, key_of(tt))
+            if self._aw_key != key:
+                self._aw_key, self._aw = key, -expm1(-h / tt)
+        return self._aw
 
 
 class Controller:
@@ -102,6 +130,7 @@ class Controller:
             setattr(self, v.name, v.start if v.start is not None else 0)
         self._pids = {a: PID() for a in ACTUATORS}
         self._schedule = None
+        self._three_pids_c = None  # the batch engine's C form of _three_pids (orchestrator/batch_kernels.py)
 
     def initialize(self, start_time: float = 0.0) -> None:
         TABLE.check({v.name: getattr(self, v.name) for v in TABLE if v.causality in ("parameter", "input")})
@@ -205,11 +234,32 @@ class Controller:
             return
         meas = (self.p_rear_meas, self.p_central_meas, self.p_front_meas)
         tf, tt, lo, hi = self.pid_tf, self.pid_tt, self.duty_min, self.duty_max
+        if self._three_pids_c is not None:  # a batch of points: the three PIDs in one call of the C form
+            self._step_three_pids(self._three_pids_c, refs, meas, tf, tt, lo, hi, h)
+            return
         duties = []
         for a, r, y in zip(ACTUATORS, refs, meas):
             duties.append(self._pids[a].update(
                 r, y, getattr(self, f"kp_{a}"), getattr(self, f"ki_{a}"), getattr(self, f"kd_{a}"),
                 tf, tt, lo, hi, h))
+        self.duty_rear, self.duty_central, self.duty_front = duties
+
+    def _step_three_pids(self, kernel, refs, meas, tf, tt, lo, hi, h):
+        """``PID.update`` of the three PIDs through ``kernel`` (``_three_pids`` or its C form)."""
+        args = [*refs, *meas]
+        pids = []
+        for a, y in zip(ACTUATORS, meas):
+            pid, kp, ki = self._pids[a], getattr(self, f"kp_{a}"), getattr(self, f"ki_{a}")
+            if pid.y_prev is None:  # the first step
+                pid.y_prev, pid.kp_prev = y, kp
+            args += (pid.i, pid.d, pid.y_prev, pid.kp_prev, kp, ki, getattr(self, f"kd_{a}"), pid.anti_windup(ki, tt, h))
+            pids.append((pid, kp, y))
+        out = kernel(*args, tf, lo, hi, h)
+        duties = []
+        for j, (pid, kp, y) in enumerate(pids):
+            pid.i, pid.d, pid.v, pid.u = out[4 * j: 4 * j + 4]
+            pid.kp_prev, pid.y_prev = kp, y
+            duties.append(pid.u)
         self.duty_rear, self.duty_central, self.duty_front = duties
 
     def step(self, t: float, h: float) -> None:
