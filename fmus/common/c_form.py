@@ -38,7 +38,7 @@ anywhere; ``if``/``elif``/``else``; ``for i in range(n)`` / ``range(a, b)`` with
 comparisons (also chained), ``and``/``or`` (on bools), ``x if c else y``, int/float/bool constants,
 names, module-level int/float/bool constants; calls of ``select``, ``logical_and``/``or``/``not``,
 ``any_``, ``all_`` (identity), ``is_scalar`` (true), ``sqrt``, ``exp``, ``log``, ``expm1``, ``sin``,
-``floor``, ``power``, ``sign``, ``abs``, of other dual functions (static C functions, one per
+``floor``, ``power``, ``sign``, ``abs``, ``round9`` (``cf_round9``, Python's ``round(x, 9)`` exactly: ``_HELPERS``), of other dual functions (static C functions, one per
 argument types; recursion allowed) and of functions marked ``array_only`` (nan: a float form never
 reaches them).
 """
@@ -124,6 +124,36 @@ def _plain(fn):
     return fn.elementwise if isinstance(fn, ew._Dual) else fn
 
 
+#: C functions a primitive translates to, emitted when called.  ``cf_round9`` is Python's
+#: ``round(x, 9)`` (``float.__round__``: the decimal N 1e-9 nearest to x, ties to even N, read back as
+#: the double nearest to it): for |x| < 2**23, N from the exact product x 1e9 (the 53-bit mantissa
+#: times 10**9 in 128-bit integers, then shifted with the tie to even), and N / 1e9 (N < 2**53 is exact,
+#: and IEEE division rounds N / 10**9 correctly, as ``strtod`` does the decimal); the sign of x kept
+#: (-0.0 for a negative x that rounds to zero); x itself for |x| >= 2**23, inf and nan (there the
+#: doubles are more than 1e-9 apart: x is the double nearest N 1e-9).  ``tests/test_c_form.py``
+#: checks it against ``round`` on ties, their neighbours and random bit patterns.
+_HELPERS = {"round9": """#include <stdint.h>
+#include <string.h>
+static double cf_round9(double x) {
+    double ax = fabs(x);
+    if (!(ax < 8388608.0)) return x;
+    uint64_t bits;
+    memcpy(&bits, &ax, sizeof bits);
+    int be = (int)(bits >> 52);
+    uint64_t m = bits & ((1ULL << 52) - 1), n = 0;
+    if (be) m |= 1ULL << 52; else be = 1;
+    int s = 1075 - be;  /* ax = m 2**-s, s >= 30 */
+    if (s < 128) {
+        unsigned __int128 big = (unsigned __int128)m * 1000000000u;
+        unsigned __int128 q = big >> s, rem = big - (q << s), half = (unsigned __int128)1 << (s - 1);
+        n = (uint64_t)q;
+        if (rem > half || (rem == half && (n & 1u))) n++;
+    }
+    return copysign((double)n / 1e9, x);
+}
+"""}
+
+
 class _Program:
     """The C functions translated for one kernel: one per (function, argument types)."""
 
@@ -134,6 +164,7 @@ class _Program:
         self.todo: List[Tuple[Callable, Tuple[str, ...], str]] = []
         self.arities: Dict[int, Optional[int]] = {}
         self.taken: set = set()
+        self.helpers: set = set()  # names of _HELPERS the functions call
 
     def function(self, fn, types: Tuple[str, ...]) -> str:
         """The C name of ``fn`` for these argument types (queued for translation the first time)."""
@@ -595,6 +626,11 @@ class _Function:
                 need(1)
                 code, _ = self._expr(args[0])
                 return f"{cname}({code})", D
+        if v is ew.round9:
+            need(1)
+            code, _ = self._expr(args[0])
+            self.program.helpers.add("round9")
+            return f"cf_round9({code})", D
         if v is ew.power or v is math.pow:
             need(2)
             pre, ((a, _), (b, _)) = self._seq(args)
@@ -640,6 +676,7 @@ def translate(fn, ints: Sequence[str] = ()) -> Tuple[str, int, List[str]]:
     reads = [f"({_CTYPE[t]})in{j}[k * st{j}]" for j, t in enumerate(types)]
     lines = ["/* the C form of a dual function (fmus/common/c_form.py), generated */",
              "#include <math.h>", "#include <stdlib.h>", "", "#define CF_EXPORT __attribute__((visibility(\"default\")))", ""]
+    lines += [_HELPERS[h] for h in sorted(program.helpers)]
     lines += program.prototypes + [""] + program.bodies
     lines.append("CF_EXPORT void cf_kernel(long K, const double *A, const double *S, const long *col, double *out) {")
     for j in range(nargs):
