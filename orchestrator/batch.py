@@ -300,7 +300,7 @@ def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], 
     plants = _scalar_models("pneumatics", [p["pneumatics"] for p in params], t0)
     bodies = _scalar_models("worm_dynamics", [p["worm_dynamics"] for p in params], t0)
     C, P, B = stack(ctrls), stack(plants), stack(bodies)
-    C._three_pids_c = batch_kernels.controller()  # the three PIDs in C, if they can be
+    C._pid_gait_c = batch_kernels.controller()  # the controller's step in C, if it can be
     # the plant's states as arrays over the points (its step takes the batch path on arrays)
     P._y = [_full(v, k) for v in P._y]
     P._p = [_full(v, k) for v in P._p]

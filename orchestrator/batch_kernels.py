@@ -19,7 +19,7 @@ from typing import Optional, Tuple
 ENV = "WORM_BATCH_C"
 
 _plant = None     # (rk4, three_pressures) once made
-_controller = None  # [the C form of _three_pids or None] once made
+_controller = None  # [the C form of _pid_gait or None] once made
 _reason = ""
 
 
@@ -43,8 +43,9 @@ def plant() -> Tuple[Optional[object], Optional[object]]:
 
 
 def controller():
-    """The C form of the controller's ``_three_pids`` (``fmus.controller.model``: the three PIDs'
-    ``pid_law`` over arrays, one call a step), or None (see ``reason()``)."""
+    """The C form of the controller's ``_pid_gait`` (``fmus.controller.model``: the gait, the
+    references and the three PIDs' ``pid_law`` of a step over arrays, one call), or None (see
+    ``reason()``)."""
     global _controller, _reason
     if os.environ.get(ENV, "").strip() == "0":
         _reason = f"{ENV}=0"
@@ -53,7 +54,7 @@ def controller():
         from fmus.common import c_form
         from fmus.controller import model
 
-        kernel = c_form.compile(model._three_pids)
+        kernel = c_form.compile(model._pid_gait)
         _controller = [kernel]
         if kernel is None:
             _reason = c_form.reason() or "the C form could not be made"

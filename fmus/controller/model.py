@@ -38,8 +38,9 @@ Plain Python, standard library only: this module ships inside the FMU.
 from __future__ import annotations
 
 import math
+from operator import attrgetter
 
-from fmus.common.elementwise import any_, choose, dual, expm1, floor, key_of, round9, select, sin
+from fmus.common.elementwise import any_, dual, expm1, floor, key_of, round9, select, sin
 from fmus.controller.variables import ACTUATORS, TABLE
 
 FEEDFORWARD, PID_GAIT = 0, 1
@@ -68,15 +69,44 @@ _pid_law_float = pid_law.float_form
 
 
 @dual
-def _three_pids(r0, r1, r2, y0, y1, y2, i0, d0, yp0, kpp0, kp0, ki0, kd0, aw0, i1, d1, yp1, kpp1, kp1, ki1, kd1,
-                aw1, i2, d2, yp2, kpp2, kp2, ki2, kd2, aw2, tf, lo, hi, h):
-    """``pid_law`` of the rear, central and front PIDs at the references r and the measurements y:
-    their (i, d, v, u), in that order.  The batch engine runs its C form (one call a step for the K
-    points: ``Controller._compute``, ``orchestrator/batch_kernels.py``)."""
+def _stride(elapsed, period, e1, e2, e3):
+    """(phase 1..4, stride index, fraction of the stride done) of a source ``elapsed`` s after its start,
+    its stride of ``period`` s with phases 1-3 ending at e1-e3 (``Controller.gait_schedule``): rounded
+    to 1e-9 as ``Controller._gait`` does, so that boundaries that fall on a step are hit exactly (the
+    gait of the batch engine, whose points may differ in their timings)."""
+    k = floor(round9(elapsed / period))
+    tau = round9(elapsed - k * period)
+    return select(tau < e1, 1, select(tau < e2, 2, select(tau < e3, 3, 4))), k, tau / period
+
+
+@dual
+def _reference(phase, r1, r2, r3, r4):
+    """The reference r1..r4 of phase 1..4 (``Controller.references``, elementwise)."""
+    return select(phase == 1, r1, select(phase == 2, r2, select(phase == 3, r3, r4)))
+
+
+@dual
+def _pid_gait(elapsed, period, e1, e2, e3, rr1, rr2, rr3, rr4, rc1, rc2, rc3, rc4, rf1, rf2, rf3, rf4, y0, y1, y2,
+              i0, d0, yp0, kpp0, kp0, ki0, kd0, aw0, i1, d1, yp1, kpp1, kp1, ki1, kd1, aw1,
+              i2, d2, yp2, kpp2, kp2, ki2, kd2, aw2, tf, lo, hi, h):
+    """One pid_gait step of a source: ``_stride``, the rear, central and front references of the phase
+    (``_reference`` of rr1-rr4, rc1-rc4, rf1-rf4) and the three PIDs' ``pid_law`` at the measurements
+    y0-y2 (each PID's state i, d, y_prev, kp_prev, gains kp, ki, kd and anti-windup gain aw):
+    (phase, stride, cycle, r_rear, r_central, r_front, then i, d, v, u of each PID).  What
+    ``Controller._compute`` does for a batch of points; the batch engine runs its C form, one call a
+    step for the K points (``orchestrator/batch_kernels.py``)."""
+    phase, k, cycle = _stride(elapsed, period, e1, e2, e3)
+    r0 = _reference(phase, rr1, rr2, rr3, rr4)
+    r1 = _reference(phase, rc1, rc2, rc3, rc4)
+    r2 = _reference(phase, rf1, rf2, rf3, rf4)
     i0, d0, v0, u0 = pid_law(r0 - y0, y0, i0, d0, yp0, kpp0, kp0, ki0, kd0, tf, lo, hi, h, aw0)
     i1, d1, v1, u1 = pid_law(r1 - y1, y1, i1, d1, yp1, kpp1, kp1, ki1, kd1, tf, lo, hi, h, aw1)
     i2, d2, v2, u2 = pid_law(r2 - y2, y2, i2, d2, yp2, kpp2, kp2, ki2, kd2, tf, lo, hi, h, aw2)
-    return i0, d0, v0, u0, i1, d1, v1, u1, i2, d2, v2, u2
+    return phase, k, cycle, r0, r1, r2, i0, d0, v0, u0, i1, d1, v1, u1, i2, d2, v2, u2
+
+
+_REFERENCES = attrgetter(*(f"p_ref_{a}_{p}" for a in ACTUATORS for p in (1, 2, 3, 4)))
+_GAINS = tuple(attrgetter(f"kp_{a}", f"ki_{a}", f"kd_{a}") for a in ACTUATORS)
 
 
 class PID:
@@ -130,7 +160,7 @@ class Controller:
             setattr(self, v.name, v.start if v.start is not None else 0)
         self._pids = {a: PID() for a in ACTUATORS}
         self._schedule = None
-        self._three_pids_c = None  # the batch engine's C form of _three_pids (orchestrator/batch_kernels.py)
+        self._pid_gait_c = None  # the batch engine's C form of _pid_gait (orchestrator/batch_kernels.py)
 
     def initialize(self, start_time: float = 0.0) -> None:
         TABLE.check({v.name: getattr(self, v.name) for v in TABLE if v.causality in ("parameter", "input")})
@@ -187,10 +217,7 @@ class Controller:
         holds the stacked schedules and the same rounding is done elementwise."""
         if self._schedule is not None:
             period, (e1, e2, e3) = self._schedule
-            elapsed = t - self._t0
-            k = floor(round9(elapsed / period))
-            tau = round9(elapsed - k * period)
-            return select(tau < e1, 1, select(tau < e2, 2, select(tau < e3, 3, 4))), k, tau / period
+            return _stride(t - self._t0, period, e1, e2, e3)
         durations = self.phase_durations()
         period = sum(durations)
         if self.wave_role == FOLLOWER:
@@ -216,7 +243,7 @@ class Controller:
     def references(self, phase: int):
         if type(phase) is int:
             return tuple(getattr(self, f"p_ref_{a}_{phase}") for a in ACTUATORS)
-        return tuple(choose(phase - 1, [getattr(self, f"p_ref_{a}_{p}") for p in (1, 2, 3, 4)]) for a in ACTUATORS)
+        return tuple(_reference(phase, *(getattr(self, f"p_ref_{a}_{p}") for p in (1, 2, 3, 4))) for a in ACTUATORS)
 
     # ---------------------------------------------------------------- step
     def _compute(self, t: float, h):
@@ -226,6 +253,9 @@ class Controller:
             self.p_ref_rear = self.p_ref_central = self.p_ref_front = 0.0
             self.cycle_phase = 0.0
             return
+        if self._pid_gait_c is not None and h is not None:  # a batch of points: the step in one call in C
+            self._step_batch(self._pid_gait_c, t, h)
+            return
         phase, stride, self.cycle_phase = self._gait(t)
         self.gait_phase, self.stride_count = phase, stride
         refs = self.references(phase)
@@ -234,9 +264,6 @@ class Controller:
             return
         meas = (self.p_rear_meas, self.p_central_meas, self.p_front_meas)
         tf, tt, lo, hi = self.pid_tf, self.pid_tt, self.duty_min, self.duty_max
-        if self._three_pids_c is not None:  # a batch of points: the three PIDs in one call of the C form
-            self._step_three_pids(self._three_pids_c, refs, meas, tf, tt, lo, hi, h)
-            return
         duties = []
         for a, r, y in zip(ACTUATORS, refs, meas):
             duties.append(self._pids[a].update(
@@ -244,23 +271,31 @@ class Controller:
                 tf, tt, lo, hi, h))
         self.duty_rear, self.duty_central, self.duty_front = duties
 
-    def _step_three_pids(self, kernel, refs, meas, tf, tt, lo, hi, h):
-        """``PID.update`` of the three PIDs through ``kernel`` (``_three_pids`` or its C form)."""
-        args = [*refs, *meas]
+    def _step_batch(self, kernel, t, h):
+        """The pid_gait step of a batch of sources (``_schedule`` set) through ``kernel``: ``_pid_gait``
+        or its C form (``orchestrator/batch_kernels.py``); the first step's and the anti-windup gain's
+        bookkeeping of ``PID.update`` around it."""
+        period, (e1, e2, e3) = self._schedule
+        meas = (self.p_rear_meas, self.p_central_meas, self.p_front_meas)
+        tt = self.pid_tt
+        args = [t - self._t0, period, e1, e2, e3, *_REFERENCES(self), *meas]
         pids = []
-        for a, y in zip(ACTUATORS, meas):
-            pid, kp, ki = self._pids[a], getattr(self, f"kp_{a}"), getattr(self, f"ki_{a}")
+        for a, y, gains in zip(ACTUATORS, meas, _GAINS):
+            pid = self._pids[a]
+            kp, ki, kd = gains(self)
             if pid.y_prev is None:  # the first step
                 pid.y_prev, pid.kp_prev = y, kp
-            args += (pid.i, pid.d, pid.y_prev, pid.kp_prev, kp, ki, getattr(self, f"kd_{a}"), pid.anti_windup(ki, tt, h))
+            args += (pid.i, pid.d, pid.y_prev, pid.kp_prev, kp, ki, kd, pid.anti_windup(ki, tt, h))
             pids.append((pid, kp, y))
-        out = kernel(*args, tf, lo, hi, h)
-        duties = []
-        for j, (pid, kp, y) in enumerate(pids):
-            pid.i, pid.d, pid.v, pid.u = out[4 * j: 4 * j + 4]
+        out = kernel(*args, self.pid_tf, self.duty_min, self.duty_max, h)
+        self.gait_phase, self.stride_count, self.cycle_phase = out[0], out[1], out[2]
+        self.p_ref_rear, self.p_ref_central, self.p_ref_front = out[3], out[4], out[5]
+        j = 6
+        for pid, kp, y in pids:
+            pid.i, pid.d, pid.v, pid.u = out[j], out[j + 1], out[j + 2], out[j + 3]
             pid.kp_prev, pid.y_prev = kp, y
-            duties.append(pid.u)
-        self.duty_rear, self.duty_central, self.duty_front = duties
+            j += 4
+        self.duty_rear, self.duty_central, self.duty_front = out[9], out[13], out[17]
 
     def step(self, t: float, h: float) -> None:
         self._compute(t, h)
