@@ -28,7 +28,10 @@ def _controllers(params):
     return out
 
 
-def test_controller_pid_gait_on_arrays_equals_each_scalar_controller():
+@pytest.mark.parametrize("path", ["numpy", "C form"])
+def test_controller_pid_gait_on_arrays_equals_each_scalar_controller(path):
+    from orchestrator import batch_kernels
+
     rng = random.Random(3)
     params = [dict(protrusion_time=pt, stance_time=st, p_ref_central_2=pc, kp_rear=kp, ki_front=ki, pid_tt=tt)
               for pt, st, pc, kp, ki, tt in ((1.6, 2.4, 20684.0, 4e-4, 8e-3, 0.05),
@@ -38,6 +41,10 @@ def test_controller_pid_gait_on_arrays_equals_each_scalar_controller():
     scalars = _controllers(params)
     batch = stack(_controllers(params))
     assert isinstance(batch.protrusion_time, np.ndarray) and not isinstance(batch.kd_rear, np.ndarray)
+    if path == "C form":  # as the batch engine steps it: _pid_gait's C form, one call a step
+        batch._pid_gait_c = batch_kernels.controller()
+        if batch._pid_gait_c is None:
+            pytest.skip(f"no C form: {batch_kernels.reason()}")
     meas = [[0.0, 0.0, 0.0] for _ in params]
     seen = set()
     for n in range(9000):
@@ -61,6 +68,60 @@ def test_controller_pid_gait_on_arrays_equals_each_scalar_controller():
         if n % 997 == 0:
             seen.update(c.duty_central for c in scalars if 0.0 < c.duty_central < 1.0)
     assert len(seen) > 10 and len({c.stride_count for c in scalars}) > 1
+
+
+def _closed_loop_group(stop_time=0.4):
+    """run_closed_loop_group on four paper-experiment points that differ in their gaits and gains."""
+    from fmus.common.vartable import PSI
+    from orchestrator.batch import _params, run_closed_loop_group
+    from orchestrator.scenario import load_scenario
+    from tests.conftest import SCENARIOS
+
+    sc = load_scenario(SCENARIOS / "paper_experiment.toml", {"simulation.stop_time": stop_time})
+    params = []
+    for pt, st, pc, kp in ((1.6, 2.4, 3.0, None), (0.1, 0.15, 2.6, 9e-4), (0.2, 0.12, 3.2, None), (0.15, 0.3, 3.0, 2e-4)):
+        p = {c: dict(_params(sc, c)) for c in ("controller", "pneumatics", "worm_dynamics")}
+        p["controller"].update(protrusion_time=pt, stance_time=st, p_ref_central_2=pc * PSI, p_ref_central_3=pc * PSI)
+        if kp is not None:
+            p["controller"].update(kp_central=kp, ki_front=0.0)
+        params.append(p)
+    finals = ["worm_dynamics.x1", "pneumatics.p_central", "controller.duty_central", "controller.duty_front",
+              "controller.gait_phase", "controller.stride_count"]
+    out = run_closed_loop_group(params, finals, sc.step_size, sc.n_steps, sc.start_time)
+    return sc.n_steps, {f: [float(v).hex() for v in out[f]] for f in finals}
+
+
+def test_the_batch_steps_the_controller_through_the_c_form_of_pid_gait(monkeypatch):
+    """One call of _pid_gait's C form a step, and the very values of the numpy path (which equals the
+    FMU binaries: the tests above); a kernel off by one ulp in one duty of one point is seen."""
+    from orchestrator import batch_kernels
+
+    kernel = batch_kernels.controller()
+    if kernel is None:
+        pytest.skip(f"no C form: {batch_kernels.reason()}")
+    monkeypatch.setenv("WORM_BATCH_C", "0")
+    assert batch_kernels.controller() is None and batch_kernels.reason() == "WORM_BATCH_C=0"
+    _, numpy_path = _closed_loop_group()
+    monkeypatch.delenv("WORM_BATCH_C")
+    calls = []
+
+    def spy(*args):
+        calls.append(len(args))
+        return kernel(*args)
+
+    monkeypatch.setattr(batch_kernels, "controller", lambda: spy)
+    n_steps, c_path = _closed_loop_group()
+    assert calls == [len(kernel.params)] * n_steps
+    assert c_path == numpy_path
+    assert len(set(c_path["controller.gait_phase"])) > 1 and len(set(c_path["controller.duty_central"])) > 2
+
+    def broken(*args):
+        out = kernel(*args)
+        out[13][1] = np.nextafter(out[13][1], 2.0)  # the central duty of point 1
+        return out
+
+    monkeypatch.setattr(batch_kernels, "controller", lambda: broken)
+    assert _closed_loop_group()[1] != numpy_path
 
 
 def _bodies(n, **params):

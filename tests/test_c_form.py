@@ -17,7 +17,7 @@ import pytest
 
 from fmus.common import c_form, native, vector_libm
 from fmus.common import elementwise as ew
-from fmus.common.elementwise import all_, any_, array_only, dual, errors_ignored, logical_and, select, sqrt
+from fmus.common.elementwise import all_, any_, array_only, dual, errors_ignored, logical_and, round9, select, sqrt
 from fmus.pneumatics import model as M
 
 pytestmark = pytest.mark.skipif(native.find_compiler() is None, reason="no C compiler")
@@ -357,3 +357,80 @@ def test_an_array_only_call_is_nan_in_c():
     assert "array only" in source
     kernel = _kernel(_with_array_only)
     assert np.isnan(kernel(np.array([1.0, math.nan]))).tolist() == [False, True]
+
+
+@dual
+def _round9(x):
+    return round9(x)
+
+
+def _round9_inputs():
+    """Exact ties of x 1e9 (the odd multiples of 2**-10: x 1e9 = j 976562.5) and their neighbours,
+    the neighbours of the decimal half points (k + 1/2) 1e-9 at every magnitude, random bit patterns,
+    times of a 1 ms grid over a stride, the edges (2**22, 2**23, subnormals, inf, nan, -0.0)."""
+    rng = np.random.default_rng(9)
+    ties = np.arange(1, 60001, 2) * 2.0 ** -10
+    halves = (np.round(10.0 ** rng.uniform(-9, 6.9, 60000) * 1e9) + 0.5) / 1e9
+    near = np.concatenate([ties, halves])
+    near = np.concatenate([near, np.nextafter(near, 0.0), np.nextafter(near, np.inf),
+                           np.nextafter(np.nextafter(near, np.inf), np.inf)])
+    bits = rng.integers(0, 2 ** 63, 60000, dtype=np.int64).view(np.float64)
+    grid = rng.integers(0, 10 ** 7, 60000) * 1e-3 / rng.choice([0.7345, 4.0, 3.1, 1.66, 4.0 / 3.0], 60000)
+    edges = [0.0, 2.0 ** 22, 2.0 ** 23, math.nextafter(2.0 ** 23, 0.0), math.nextafter(2.0 ** 22, 0.0), 5e-324,
+             2.2250738585072014e-308, 1.7976931348623157e308, math.inf, math.nan, 0.5e-9, 1.5e-9, 2.5e-9, 1e-10]
+    x = np.concatenate([near, bits, grid, rng.uniform(-10.0, 10.0, 60000), np.array(edges)])
+    return np.concatenate([x, -x])
+
+
+def test_round9_is_pythons_round_to_9_decimals_bit_for_bit():
+    x = _round9_inputs()
+    got = _kernel(_round9)(x)
+    want = np.array([round(v, 9) for v in x.tolist()])
+    same = (got.view(np.int64) == want.view(np.int64)) | (np.isnan(got) & np.isnan(want))
+    assert same.all(), [(v, g, w) for v, g, w in zip(x[~same][:5], got[~same][:5], want[~same][:5])]
+    # the ties are there and go to the even neighbour (half up would differ), and they are the cases
+    # numpy's rint(x 1e9) / 1e9 cannot be trusted with (elementwise.round9 redoes them in Python)
+    ties = np.arange(1, 60001, 2) * 2.0 ** -10
+    assert (_kernel(_round9)(ties) != np.floor(ties * 1e9 + 0.5) / 1e9).sum() > 10000
+    assert np.signbit(_kernel(_round9)(np.array([-1e-12, -0.0]))).all()  # -0.0, as round gives
+
+
+def _pid_gait_inputs(rng, k):
+    """Every branch of the controller's step: all four phases (also exactly on a phase's end or a
+    stride's start), both saturations and the linear part, ki = 0, a change of kp."""
+    from fmus.controller.model import Controller
+
+    period, e1, e2, e3 = (np.empty(k) for _ in range(4))
+    for j in range(k):
+        c = Controller()
+        c.protrusion_time, c.stance_time = rng.uniform(0.2, 2.0), rng.uniform(0.3, 3.0)
+        c.phase3_fraction, c.phase4_fraction = rng.choice([0.0, 0.2, 1.0 / 3.0]), rng.choice([0.0, 0.25, 1.0 / 3.0])
+        period[j], (e1[j], e2[j], e3[j]) = c.gait_schedule()
+    n = rng.integers(0, 40, k)
+    ends = np.choose(rng.integers(0, 4, k), [np.zeros(k), e1, e2, e3])
+    elapsed = np.where(rng.random(k) < 0.3, n * period + ends, rng.integers(0, 30000, k) * 1e-3)
+    refs = [rng.choice([0.0, 8000.0, 20684.0, -15000.0], k) for _ in range(12)]
+    pid = []
+    for _ in range(3):
+        y = rng.uniform(-20000.0, 30000.0, k)
+        kp = rng.choice([4e-4, 6e-4, 5e-5], k)
+        pid += [y, rng.uniform(-0.5, 1.5, k), rng.uniform(-0.1, 0.1, k), y + rng.normal(0.0, 300.0, k),
+                np.where(rng.random(k) < 0.1, kp * 1.5, kp), kp, rng.choice([0.0, 8e-3, 2e-2], k),
+                rng.choice([0.0, 1e-6, 3e-6], k), rng.choice([-math.expm1(-1e-3 / 0.05), 0.3], k)]
+    ys, states = [pid[9 * j] for j in range(3)], [v for j in range(3) for v in pid[9 * j + 1: 9 * j + 9]]
+    return [elapsed, period, e1, e2, e3, *refs, *ys, *states, 0.01, 0.0, 1.0, 1e-3]
+
+
+def test_controller_pid_gait_bits_on_every_branch():
+    from fmus.controller import model as C
+
+    args = _pid_gait_inputs(np.random.default_rng(5), K)
+    fn = C._pid_gait
+    assert _same(fn, _kernel(fn), args) == K
+    out = _kernel(fn)(*args)
+    phase, u = out[0], np.concatenate([out[9], out[13], out[17]])
+    assert set(phase.tolist()) == {1.0, 2.0, 3.0, 4.0}
+    assert (u == 0.0).sum() > K // 10 and (u == 1.0).sum() > K // 10 and ((u > 0.0) & (u < 1.0)).sum() > K // 10
+    # and what numpy computes (the batch engine without a compiler), in one call
+    numpy_out = fn.elementwise(*args)
+    assert all(np.array_equal(a, b) for a, b in zip(out, numpy_out))
