@@ -105,7 +105,10 @@ def _pid_gait(elapsed, period, e1, e2, e3, rr1, rr2, rr3, rr4, rc1, rc2, rc3, rc
     return phase, k, cycle, r0, r1, r2, i0, d0, v0, u0, i1, d1, v1, u1, i2, d2, v2, u2
 
 
+# the references p_ref_<actuator>_<phase> in the order of _pid_gait's arguments
 _REFERENCES = attrgetter(*(f"p_ref_{a}_{p}" for a in ACTUATORS for p in (1, 2, 3, 4)))
+# the rear, central and front references of phase 1..4 (index 0: none), and each PID's (kp, ki, kd)
+_PHASE_REFERENCES = (None, *(attrgetter(*(f"p_ref_{a}_{p}" for a in ACTUATORS)) for p in (1, 2, 3, 4)))
 _GAINS = tuple(attrgetter(f"kp_{a}", f"ki_{a}", f"kd_{a}") for a in ACTUATORS)
 
 
@@ -242,7 +245,7 @@ class Controller:
 
     def references(self, phase: int):
         if type(phase) is int:
-            return tuple(getattr(self, f"p_ref_{a}_{phase}") for a in ACTUATORS)
+            return _PHASE_REFERENCES[phase](self)
         return tuple(_reference(phase, *(getattr(self, f"p_ref_{a}_{p}") for p in (1, 2, 3, 4))) for a in ACTUATORS)
 
     # ---------------------------------------------------------------- step
@@ -265,10 +268,9 @@ class Controller:
         meas = (self.p_rear_meas, self.p_central_meas, self.p_front_meas)
         tf, tt, lo, hi = self.pid_tf, self.pid_tt, self.duty_min, self.duty_max
         duties = []
-        for a, r, y in zip(ACTUATORS, refs, meas):
-            duties.append(self._pids[a].update(
-                r, y, getattr(self, f"kp_{a}"), getattr(self, f"ki_{a}"), getattr(self, f"kd_{a}"),
-                tf, tt, lo, hi, h))
+        for a, r, y, gains in zip(ACTUATORS, refs, meas, _GAINS):
+            kp, ki, kd = gains(self)
+            duties.append(self._pids[a].update(r, y, kp, ki, kd, tf, tt, lo, hi, h))
         self.duty_rear, self.duty_central, self.duty_front = duties
 
     def _step_batch(self, kernel, t, h):
