@@ -132,9 +132,8 @@ class PID:
         e = r - y
         if self.y_prev is None:  # the first step
             self.y_prev, self.kp_prev = y, kp
-        if (type(e) is float and type(self.i) is float and type(self.d) is float and type(kp) is float
-                and type(ki) is float and type(kd) is float and type(tf) is float and type(tt) is float
-                and type(lo) is float and type(hi) is float):  # one point (the FMU): the law's float form
+        if (type(e) is type(self.i) is type(self.d) is type(kp) is type(ki) is type(kd) is type(tf) is type(tt)
+                is type(lo) is type(hi) is float):  # one point (the FMU): the law's float form
             if ki != 0.0 and self._aw_key != (h, tt):  # a float is its own key
                 self._aw_key, self._aw = (h, tt), -math.expm1(-h / tt)
             self.i, self.d, self.v, self.u = _pid_law_float(e, y, self.i, self.d, self.y_prev, self.kp_prev, kp, ki,
