@@ -194,7 +194,7 @@ def main():
     os.environ.setdefault("WORM_FMU_DIR", str(fmu_dir))  # for the runs of the batch engine alone
     from orchestrator import batch_kernels
 
-    print(f"the batch engine's plant substeps: {batch_kernels.path()}")
+    print(f"the batch engine's plant substeps and controller step: {batch_kernels.path()}")
     tmp = Path(tempfile.mkdtemp(prefix="bench_batch_cl_"))
     try:
         sc = _scenario(tmp, args.points, args.stop_time, args.pwm)

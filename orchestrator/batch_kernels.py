@@ -5,11 +5,14 @@ with its three Newton pressure solves and six valve flows, four times per subste
 closed-loop batch step when numpy runs them: thousands of numpy calls of about a microsecond each,
 whatever the number of points.  Their C form (the same source, translated by ``c_form`` and
 compiled on first use, bit for bit the float form the FMU runs) steps all the points in one call.
+The controller's pid_gait step (``fmus.controller.model._pid_gait``: the gait's rounding to 1e-9, the
+references of the phase and the three PIDs' ``pid_law``, some 75 numpy calls) is one call too.
 
 ``plant()`` gives the pair ``(rk4, three_pressures)`` the plant's ``_step`` calls on arrays, or
-``(None, None)``, and then ``reason()`` says why (no C compiler, the compile failed, or
-``WORM_BATCH_C=0`` in the environment, which turns them off: the numpy path, for comparisons).
-Compiled once per process; the libraries are cached on disk like ``vector_libm``'s.
+``(None, None)``; ``controller()`` the C form of ``_pid_gait`` that ``Controller._compute`` calls on
+arrays, or None; then ``reason()`` says why (no C compiler, the compile failed, or ``WORM_BATCH_C=0``
+in the environment, which turns them all off: the numpy path, for comparisons).  Compiled once per
+process; the libraries are cached on disk like ``vector_libm``'s.
 """
 from __future__ import annotations
 
@@ -18,8 +21,8 @@ from typing import Optional, Tuple
 
 ENV = "WORM_BATCH_C"
 
-_plant = None     # (rk4, three_pressures) once made
-_controller = None  # [the C form of _pid_gait or None] once made
+_plant = None       # (rk4, three_pressures, why not) once made
+_controller = None  # (the C form of _pid_gait or None, why not) once made
 _reason = ""
 
 
@@ -36,10 +39,11 @@ def plant() -> Tuple[Optional[object], Optional[object]]:
         rk4 = c_form.compile(model._rk4, ints=("n",))
         three = c_form.compile(model._three_pressures) if rk4 is not None else None
         if rk4 is None or three is None:
-            _plant, _reason = (None, None), c_form.reason() or "the C forms could not be made"
+            _plant = (None, None, c_form.reason() or "the C forms could not be made")
         else:
-            _plant, _reason = (rk4, three), ""
-    return _plant
+            _plant = (rk4, three, "")
+    _reason = _plant[2]
+    return _plant[0], _plant[1]
 
 
 def controller():
@@ -55,18 +59,19 @@ def controller():
         from fmus.controller import model
 
         kernel = c_form.compile(model._pid_gait)
-        _controller = [kernel]
-        if kernel is None:
-            _reason = c_form.reason() or "the C form could not be made"
+        _controller = (kernel, "" if kernel is not None else c_form.reason() or "the C form could not be made")
+    _reason = _controller[1]
     return _controller[0]
 
 
 def reason() -> str:
-    """Why ``plant()`` gave no C forms ('' if it did or was not asked yet)."""
+    """Why the last ``plant()`` or ``controller()`` gave no C forms ('' if it did or was not asked yet)."""
     return _reason
 
 
 def path() -> str:
-    """How the batch engine steps the plant here: 'C forms' or 'numpy: <why>'."""
+    """How the batch engine steps the plant and the controller here: 'C forms' or 'numpy: <why>' each."""
     rk4, _ = plant()
-    return "C forms" if rk4 is not None else f"numpy: {reason()}"
+    out = "plant: " + ("C forms" if rk4 is not None else f"numpy: {reason()}")
+    kernel = controller()
+    return out + "; controller: " + ("C form" if kernel is not None else f"numpy: {reason()}")

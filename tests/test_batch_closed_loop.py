@@ -124,6 +124,19 @@ def test_the_batch_steps_the_controller_through_the_c_form_of_pid_gait(monkeypat
     assert _closed_loop_group()[1] != numpy_path
 
 
+def test_without_a_compiler_the_batch_controller_steps_in_numpy_and_says_why(monkeypatch):
+    from fmus.common import c_form
+    from orchestrator import batch_kernels
+
+    monkeypatch.setattr(batch_kernels, "_controller", None)
+    monkeypatch.setattr(batch_kernels, "_plant", None)
+    monkeypatch.setattr(c_form, "compile", lambda *a, **k: None)
+    monkeypatch.setattr(c_form, "reason", lambda: "no C compiler (cc, gcc, clang) found")
+    assert batch_kernels.controller() is None and batch_kernels.reason() == "no C compiler (cc, gcc, clang) found"
+    assert batch_kernels.path() == ("plant: numpy: no C compiler (cc, gcc, clang) found; "
+                                    "controller: numpy: no C compiler (cc, gcc, clang) found")
+
+
 def _bodies(n, **params):
     from fmus.worm_dynamics.model import WormDynamics
 
