@@ -8,51 +8,56 @@ compiled on first use, bit for bit the float form the FMU runs) steps all the po
 The controller's pid_gait step (``fmus.controller.model._pid_gait``: the gait's rounding to 1e-9, the
 references of the phase and the three PIDs' ``pid_law``, some 75 numpy calls) is one call too.
 
-``plant()`` gives the pair ``(rk4, three_pressures)`` the plant's ``_step`` calls on arrays, or
-``(None, None)``; ``controller()`` the C form of ``_pid_gait`` that ``Controller._compute`` calls on
-arrays, or None; then ``reason()`` says why (no C compiler, the compile failed, or ``WORM_BATCH_C=0``
-in the environment, which turns them all off: the numpy path, for comparisons).  Compiled once per
-process; the libraries are cached on disk like ``vector_libm``'s.
+``plant()`` gives the hooks the plant's ``_step`` calls on arrays (its RK4 substeps, its pressure
+solves and the end of its step), or ``{}``, and then ``reason()`` says why (no C compiler, the compile failed, or
+``WORM_BATCH_C=0`` in the environment, which turns them off: the numpy path, for comparisons).
+``controller()`` gives the C form of ``_pid_gait`` that ``Controller._compute`` calls on arrays, or
+None, and then ``controller_reason()`` says why (the same switch).  Compiled once per process; the
+libraries are cached on disk like ``vector_libm``'s.
 """
 from __future__ import annotations
 
 import os
-from typing import Optional, Tuple
+from typing import Dict
 
 ENV = "WORM_BATCH_C"
 
-_plant = None       # (rk4, three_pressures, why not) once made
+_plant = None       # the plant's hooks once made
 _controller = None  # (the C form of _pid_gait or None, why not) once made
 _reason = ""
 
 
-def plant() -> Tuple[Optional[object], Optional[object]]:
-    """The C forms of ``_rk4`` and ``_three_pressures`` over arrays, or (None, None) (see ``reason()``)."""
+def plant() -> Dict[str, object]:
+    """The plant's hooks for arrays (``_rk4_arrays``, ``_three_arrays``, ``_end_arrays``, ``_duty_arrays``,
+    ``_reading_arrays``: the C forms of ``_rk4``, ``_three_pressures``, ``_step_end``, ``_three_duties``
+    and ``_three_readings``), or {} (see ``reason()``)."""
     global _plant, _reason
     if os.environ.get(ENV, "").strip() == "0":
         _reason = f"{ENV}=0"
-        return None, None
+        return {}
     if _plant is None:
         from fmus.common import c_form
         from fmus.pneumatics import model
 
-        rk4 = c_form.compile(model._rk4, ints=("n",))
-        three = c_form.compile(model._three_pressures) if rk4 is not None else None
-        if rk4 is None or three is None:
-            _plant = (None, None, c_form.reason() or "the C forms could not be made")
-        else:
-            _plant = (rk4, three, "")
-    _reason = _plant[2]
-    return _plant[0], _plant[1]
+        hooks = {}
+        for hook, fn, ints in (("_rk4_arrays", model._rk4, ("n",)), ("_three_arrays", model._three_pressures, ()),
+                               ("_end_arrays", model._step_end, ()), ("_duty_arrays", model._three_duties, ()),
+                               ("_reading_arrays", model._three_readings, ("bits",))):
+            kernel = c_form.compile(fn, ints=ints)
+            if kernel is None:
+                _plant, _reason = {}, c_form.reason() or f"the C form of {fn.__name__} could not be made"
+                return _plant
+            hooks[hook] = kernel
+        _plant, _reason = hooks, ""
+    return _plant
 
 
 def controller():
     """The C form of the controller's ``_pid_gait`` (``fmus.controller.model``: the gait, the
     references and the three PIDs' ``pid_law`` of a step over arrays, one call), or None (see
-    ``reason()``)."""
-    global _controller, _reason
+    ``controller_reason()``)."""
+    global _controller
     if os.environ.get(ENV, "").strip() == "0":
-        _reason = f"{ENV}=0"
         return None
     if _controller is None:
         from fmus.common import c_form
@@ -60,18 +65,26 @@ def controller():
 
         kernel = c_form.compile(model._pid_gait)
         _controller = (kernel, "" if kernel is not None else c_form.reason() or "the C form could not be made")
-    _reason = _controller[1]
     return _controller[0]
 
 
+def controller_reason() -> str:
+    """Why ``controller()`` gives no C form ('' if it gives one)."""
+    if os.environ.get(ENV, "").strip() == "0":
+        return f"{ENV}=0"
+    return _controller[1] if _controller is not None else ""
+
+
 def reason() -> str:
-    """Why the last ``plant()`` or ``controller()`` gave no C forms ('' if it did or was not asked yet)."""
+    """Why ``plant()`` gave no C forms ('' if it did or was not asked yet)."""
     return _reason
 
 
 def path() -> str:
-    """How the batch engine steps the plant and the controller here: 'C forms' or 'numpy: <why>' each."""
-    rk4, _ = plant()
-    out = "plant: " + ("C forms" if rk4 is not None else f"numpy: {reason()}")
-    kernel = controller()
-    return out + "; controller: " + ("C form" if kernel is not None else f"numpy: {reason()}")
+    """How the batch engine steps the plant here: 'C forms' or 'numpy: <why>'."""
+    return "C forms" if plant() else f"numpy: {reason()}"
+
+
+def controller_path() -> str:
+    """How the batch engine steps the controller here: 'C form' or 'numpy: <why>'."""
+    return "C form" if controller() is not None else f"numpy: {controller_reason()}"

@@ -44,7 +44,7 @@ def test_controller_pid_gait_on_arrays_equals_each_scalar_controller(path):
     if path == "C form":  # as the batch engine steps it: _pid_gait's C form, one call a step
         batch._pid_gait_c = batch_kernels.controller()
         if batch._pid_gait_c is None:
-            pytest.skip(f"no C form: {batch_kernels.reason()}")
+            pytest.skip(f"no C form: {batch_kernels.controller_reason()}")
     meas = [[0.0, 0.0, 0.0] for _ in params]
     seen = set()
     for n in range(9000):
@@ -98,9 +98,9 @@ def test_the_batch_steps_the_controller_through_the_c_form_of_pid_gait(monkeypat
 
     kernel = batch_kernels.controller()
     if kernel is None:
-        pytest.skip(f"no C form: {batch_kernels.reason()}")
+        pytest.skip(f"no C form: {batch_kernels.controller_reason()}")
     monkeypatch.setenv("WORM_BATCH_C", "0")
-    assert batch_kernels.controller() is None and batch_kernels.reason() == "WORM_BATCH_C=0"
+    assert batch_kernels.controller() is None and batch_kernels.controller_path() == "numpy: WORM_BATCH_C=0"
     _, numpy_path = _closed_loop_group()
     monkeypatch.delenv("WORM_BATCH_C")
     calls = []
@@ -129,12 +129,10 @@ def test_without_a_compiler_the_batch_controller_steps_in_numpy_and_says_why(mon
     from orchestrator import batch_kernels
 
     monkeypatch.setattr(batch_kernels, "_controller", None)
-    monkeypatch.setattr(batch_kernels, "_plant", None)
     monkeypatch.setattr(c_form, "compile", lambda *a, **k: None)
-    monkeypatch.setattr(c_form, "reason", lambda: "no C compiler (cc, gcc, clang) found")
-    assert batch_kernels.controller() is None and batch_kernels.reason() == "no C compiler (cc, gcc, clang) found"
-    assert batch_kernels.path() == ("plant: numpy: no C compiler (cc, gcc, clang) found; "
-                                    "controller: numpy: no C compiler (cc, gcc, clang) found")
+    monkeypatch.setattr(c_form, "reason", lambda: "no C compiler found (cc/gcc)")
+    assert batch_kernels.controller() is None and batch_kernels.controller_reason() == "no C compiler found (cc/gcc)"
+    assert batch_kernels.controller_path() == "numpy: no C compiler found (cc/gcc)"
 
 
 def _bodies(n, **params):
@@ -209,7 +207,7 @@ SURFACE = '[components.worm_dynamics.parameters]\nsurface_boundary = 0.002\nsurf
 
 
 @pytest.mark.parametrize("pwm,body", [("averaged", ""), ("averaged", SURFACE), ("resolved", SURFACE)])
-def test_closed_loop_batch_sweep_equals_the_fmu_binaries_point_for_point(fmu_dir, tmp_path, pwm, body):
+def test_closed_loop_batch_sweep_equals_the_fmu_binaries_point_for_point(fmu_dir, tmp_path, pwm, body, monkeypatch):
     from orchestrator.batch import eligible, run_batch
     from orchestrator.scenario import load_scenario
     from orchestrator.sweep import run_sweep
@@ -229,6 +227,21 @@ def test_closed_loop_batch_sweep_equals_the_fmu_binaries_point_for_point(fmu_dir
             "controller.p_ref_central_2": "2.6 psi", "controller.p_ref_central_3": "2.6 psi"}]
     got = run_batch(sc, pts, list(FINALS), None, fmu_dir)[0]
     assert {c: repr(got[c]) for c in FINALS} == {c: fmu[1][c] for c in FINALS}
+    # the sensor noise of all four points in arrays (StackedRandom's vectorised gauss, which the
+    # engine takes from MIN_K points on): the same bits as the FMUs' own generators
+    import orchestrator.batch_stack as bs
+
+    calls = []
+    real = bs._pairs_c
+    monkeypatch.setattr(bs, "MIN_K", 1)
+    monkeypatch.setattr(bs, "_pairs_c", lambda gens: calls.append(len(gens)) or real(gens))
+    pts = [{"controller.protrusion_time": pt, "controller.stance_time": st, "controller.p_ref_central_2": pc,
+            "controller.p_ref_central_3": pc}
+           for pt, st, pc in zip((1.6, 0.35, 0.5, 0.25), (2.4, 0.5, 0.45, 0.6), ("3 psi", "2.6 psi", "3.2 psi", "3 psi"))]
+    got = run_batch(sc, pts, list(FINALS), None, fmu_dir)
+    assert calls.count(4) > 1000, calls[:9]  # the vectorised form, all four in step (after its probe)
+    for i, row in enumerate(got):
+        assert {c: repr(row[c]) for c in FINALS} == {c: fmu[i][c] for c in FINALS}, i
 
 
 def test_eligible_says_what_is_covered_and_refuses_the_rest_with_the_reason(fmu_dir, tmp_path):
@@ -290,3 +303,4 @@ def test_elementwise_rounding_and_transcendentals_on_arrays_equal_pythons(monkey
         assert ew.log(ps).tolist() == [math.log(p) for p in ps]
         assert ew.expm1(-1e-3 / ps).tolist() == [math.expm1(-1e-3 / p) for p in ps]
         assert ew.sin(ps).tolist() == [math.sin(p) for p in ps]
+        assert ew.cos(ps).tolist() == [math.cos(p) for p in ps]
