@@ -128,6 +128,7 @@ def test_without_a_compiler_the_batch_controller_steps_in_numpy_and_says_why(mon
     from fmus.common import c_form
     from orchestrator import batch_kernels
 
+    monkeypatch.delenv(batch_kernels.ENV, raising=False)
     monkeypatch.setattr(batch_kernels, "_controller", None)
     monkeypatch.setattr(c_form, "compile", lambda *a, **k: None)
     monkeypatch.setattr(c_form, "reason", lambda: "no C compiler found (cc/gcc)")
