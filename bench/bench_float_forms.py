@@ -3,7 +3,7 @@
     python bench/bench_float_forms.py                    # this checkout alone (us per step)
     python bench/bench_float_forms.py --base /tmp/base   # and another checkout's models, with ratios
 
-The float paths of ``PID.update`` (``_update_float``), of the body's ``_slide`` (a ``@dual``
+The float paths of ``PID.update`` (the float form of ``pid_law``), of the body's ``_slide`` (a ``@dual``
 function) and ``_event_flags`` (``_event_flags_float``) and of the plant's ``_step`` and the
 functions it calls (``_step_float``, the ``@dual`` functions) are made by
 ``fmus.common.elementwise.float_form`` from the elementwise source; up to a0207b9 they were
