@@ -6,7 +6,7 @@ closed-loop batch step when numpy runs them: thousands of numpy calls of about a
 whatever the number of points.  Their C form (the same source, translated by ``c_form`` and
 compiled on first use, bit for bit the float form the FMU runs) steps all the points in one call.
 The controller's pid_gait step (``fmus.controller.model._pid_gait``: the gait's rounding to 1e-9, the
-references of the phase and the three PIDs' ``pid_law``, some 75 numpy calls) is one call too.
+references of the phase and the three PIDs' ``pid_law``, a few dozen numpy calls) is one call too.
 
 ``plant()`` gives the hooks the plant's ``_step`` calls on arrays (its RK4 substeps, its pressure
 solves and the end of its step), or ``{}``, and then ``reason()`` says why (no C compiler, the compile failed, or
