@@ -149,8 +149,23 @@ def _bodies(n, **params):
     return out
 
 
-def test_coulomb_body_on_arrays_equals_each_scalar_body_through_stick_slip_and_a_surface_map():
+def _body_kernel(path):
+    """The coulomb body step's kernel of the batch for ``path``: its C form, or None (numpy)."""
+    from orchestrator import batch_kernels
+
+    if path == "numpy":
+        return None
+    kernel = batch_kernels.body()
+    if kernel is None:
+        pytest.skip(f"no C form of the body: {batch_kernels.body_reason()}")
+    return kernel
+
+
+@pytest.mark.parametrize("path", ["C form", "numpy"])
+def test_coulomb_body_on_arrays_equals_each_scalar_body_through_stick_slip_and_a_surface_map(path):
     from orchestrator.batch_events import body_step_coulomb
+
+    kernel = _body_kernel(path)
 
     params = dict(m1=0.18, m2=0.18, k=452.0, c=5.0, friction_model=0, surface_boundary=-0.004,
                   surface_scale_0=1.0, surface_scale_1=0.4)
@@ -168,13 +183,34 @@ def test_coulomb_body_on_arrays_equals_each_scalar_body_through_stick_slip_and_a
             b.f_a, b.mu1, b.mu2 = float(fa[j]), float(mu1[j]), float(mu2[j])
             b.step(t, H)
         batch.f_a, batch.mu1, batch.mu2 = fa, mu1, mu2
-        fallbacks += body_step_coulomb(batch, twins, t, H)
+        fallbacks += body_step_coulomb(batch, twins, t, H, kernel)
         for name in ("x1", "v1", "x2", "v2", "f1", "f2", "stuck1", "stuck2", "x_cm", "elongation"):
             got = np.broadcast_to(getattr(batch, name), (len(amp),)).tolist()
             assert got == [getattr(b, name) for b in scalars], (n, name)
     assert 0 < fallbacks < 6000 * len(amp) // 20  # events happen, and are rare
     assert len({b.x1 for b in scalars}) == len(amp) and min(b.x1 for b in scalars) < -0.004  # crosses the boundary
     assert sum(b.stuck1 for b in scalars) > 0 and sum(b.events for b in scalars) > 50
+
+
+@pytest.mark.parametrize("path", ["C form", "numpy"])
+def test_coulomb_body_steps_long_enough_to_look_inside_go_to_the_scalar_event_loop(path):
+    """omega h > 0.2 (here ~1.8): ``_coulomb_pair`` flags every point, and each takes the scalar step."""
+    from orchestrator.batch_events import body_step_coulomb
+
+    kernel = _body_kernel(path)
+    h, fa = 0.02, [19.0, 5.0, 0.0]
+    scalars, twins = _bodies(3, friction_model=0), _bodies(3, friction_model=0)
+    batch = stack(_bodies(3, friction_model=0))
+    for n in range(60):
+        mu1 = [1.0 if (n // 10 + j) % 2 else 0.1 for j in range(3)]
+        for j, b in enumerate(scalars):
+            b.f_a, b.mu1, b.mu2 = fa[j], mu1[j], 1.1 - mu1[j]
+            b.step(n * h, h)
+        batch.f_a, batch.mu1, batch.mu2 = np.array(fa), np.array(mu1), 1.1 - np.array(mu1)
+        assert body_step_coulomb(batch, twins, n * h, h, kernel) == 3
+        for name in ("x1", "v1", "x2", "v2", "f1", "f2", "stuck1", "stuck2", "x_cm", "elongation"):
+            assert np.broadcast_to(getattr(batch, name), (3,)).tolist() == [getattr(b, name) for b in scalars], (n, name)
+    assert len({b.x1 for b in scalars}) == 3
 
 
 def _closed_loop_sweep(tmp_path, extra="", stop_time=1.0, pwm="averaged"):
@@ -245,6 +281,36 @@ def test_closed_loop_batch_sweep_equals_the_fmu_binaries_point_for_point(fmu_dir
         assert {c: repr(row[c]) for c in FINALS} == {c: fmu[i][c] for c in FINALS}, i
 
 
+def test_closed_loop_batch_steps_the_body_through_its_c_form_once_a_step(fmu_dir, tmp_path, monkeypatch):
+    """The batch takes the C form of ``_coulomb_pair`` (a spy counts its calls), and its points still
+    equal the FMU binaries; with WORM_BATCH_C=0 it takes none."""
+    from orchestrator import batch_kernels
+    from orchestrator.batch import run_batch
+    from orchestrator.sweep import run_sweep
+    from tests.helpers import sweep_rows
+
+    kernel = _body_kernel("C form")
+    calls = []
+
+    def spy(*args):
+        calls.append(len(args))
+        return kernel(*args)
+
+    monkeypatch.setattr(batch_kernels, "body", lambda: spy)
+    sc = _closed_loop_sweep(tmp_path, SURFACE, stop_time=1.0)
+    fmu = sweep_rows(run_sweep(sc, tmp_path / "fmu", workers=1, fmu_dir=fmu_dir, batch=False))
+    pts = [{"controller.protrusion_time": pt, "controller.stance_time": st,
+            "controller.p_ref_central_2": pc, "controller.p_ref_central_3": pc}
+           for pt, st, pc in ((1.6, 2.4, "3 psi"), (0.35, 0.5, "2.6 psi"), (0.5, 0.45, "3.2 psi"), (0.25, 0.6, "3 psi"))]
+    got = run_batch(sc, pts, list(FINALS), None, fmu_dir)
+    assert len(calls) == 1000 and set(calls) == {18 + 4 * 28}  # one call a step, every argument
+    for i, row in enumerate(got):
+        assert {c: repr(row[c]) for c in FINALS} == {c: fmu[i][c] for c in FINALS}, i
+    monkeypatch.undo()
+    monkeypatch.setenv(batch_kernels.ENV, "0")
+    assert batch_kernels.body() is None and batch_kernels.body_path() == "numpy: WORM_BATCH_C=0"
+
+
 def test_eligible_says_what_is_covered_and_refuses_the_rest_with_the_reason(fmu_dir, tmp_path):
     from orchestrator.batch import eligible
     from orchestrator.scenario import load_scenario
@@ -305,3 +371,44 @@ def test_elementwise_rounding_and_transcendentals_on_arrays_equal_pythons(monkey
         assert ew.expm1(-1e-3 / ps).tolist() == [math.expm1(-1e-3 / p) for p in ps]
         assert ew.sin(ps).tolist() == [math.sin(p) for p in ps]
         assert ew.cos(ps).tolist() == [math.cos(p) for p in ps]
+
+
+def test_the_two_mass_zoh_rows_of_coulomb_pair_are_the_fmus_advance_bit_for_bit():
+    """``_pair_segment`` writes the four rows of ``x+ = Ad x + Bd u`` out for its C form; they are the
+    FMU's unrolled map (``_advance_function``, left to right) on any values, signed zeros included,
+    in its float form, its numpy form and its C form."""
+    from fmus.common import c_form
+    from fmus.worm_dynamics import model
+
+    rng = random.Random(11)
+    pool = [0.0, -0.0, 1.0, -1.0, 1e-300, 3e300]
+
+    def value():
+        return rng.choice(pool) if rng.random() < 0.3 else rng.uniform(-2.0, 2.0) * 10.0 ** rng.randint(-8, 3)
+
+    advance = model._advance_function(4, 4, 3)
+    cases = []
+    for _ in range(400):
+        ad = [[value() for _ in range(4)] for _ in range(4)]
+        bd = [[value() for _ in range(3)] for _ in range(4)]
+        x, u = [value() for _ in range(4)], [value() for _ in range(3)]
+        cases.append((ad, bd, x, u, advance((ad, bd), x, u)))
+
+    def args(ad, bd, x, u):  # state, f_a, k, c, m1, m2, h, omega, l1, l2, s1, st1, u1, s2, st2, u2, a.., b..
+        return (*x, u[0], 452.0, 5.0, 0.18, 0.18, 1e-3, 90.0, 1.0, 1.0, 1.0, False, u[1], 1.0, False, u[2],
+                *sum(ad, []), *sum(bd, []))
+
+    kernel = c_form.compile(model._pair_segment)
+    columns = [np.array(col) for col in zip(*(args(*c[:4]) for c in cases))]
+    for name, got in (("float form", [model._pair_segment(*args(*c[:4]))[:4] for c in cases]),
+                      ("numpy", list(zip(*_quiet(model._pair_segment, columns)[:4]))),
+                      ("C form", list(zip(*kernel(*columns)[:4])) if kernel is not None else None)):
+        if got is None:
+            continue
+        for (*_, want), g in zip(cases, got):
+            assert [float(v).hex() for v in g] == [float(v).hex() for v in want], name
+
+
+def _quiet(fn, columns):
+    with np.errstate(all="ignore"):  # the huge values overflow to inf, as in the float form
+        return fn(*columns)
