@@ -196,7 +196,7 @@ def main():
     from orchestrator import batch_kernels
 
     print(f"the batch engine's plant substeps: {batch_kernels.path()}; its coulomb body step: "
-          f"{batch_kernels.body_path()}")
+          f"{batch_kernels.body_path()}; its controller step: {batch_kernels.controller_path()}")
     tmp = Path(tempfile.mkdtemp(prefix="bench_batch_cl_"))
     try:
         sc = _scenario(tmp, args.points, args.stop_time, args.pwm)

@@ -5,6 +5,8 @@ with its three Newton pressure solves and six valve flows, four times per subste
 closed-loop batch step when numpy runs them: thousands of numpy calls of about a microsecond each,
 whatever the number of points.  Their C form (the same source, translated by ``c_form`` and
 compiled on first use, bit for bit the float form the FMU runs) steps all the points in one call.
+The controller's pid_gait step (``fmus.controller.model._pid_gait``: the gait's rounding to 1e-9, the
+references of the phase and the three PIDs' ``pid_law``, a few dozen numpy calls) is one call too.
 
 ``plant()`` gives the hooks the plant's ``_step`` calls on arrays (its RK4 substeps, its pressure
 solves and the end of its step), or ``{}``, and then ``reason()`` says why (no C compiler, the compile failed, or
@@ -14,8 +16,9 @@ solves and the end of its step), or ``{}``, and then ``reason()`` says why (no C
 (``fmus.worm_dynamics.model._coulomb_pair``: the segment in the modes at the step's start, its event
 flags, the contact outputs, x_cm and elongation, about 80 numpy calls a step on arrays) or None
 (``body_reason()`` says why; the same switch).  ``orchestrator/batch_events.py: body_step_coulomb``
-calls it once a step.  Compiled once per process; the libraries are cached on disk like
-``vector_libm``'s.
+calls it once a step.  ``controller()`` gives the C form of ``_pid_gait`` that
+``Controller._compute`` calls on arrays, or None (``controller_reason()``; the same switch).
+Compiled once per process; the libraries are cached on disk like ``vector_libm``'s.
 """
 from __future__ import annotations
 
@@ -24,9 +27,10 @@ from typing import Dict
 
 ENV = "WORM_BATCH_C"
 
-_plant = None     # the plant's hooks once made
+_plant = None       # the plant's hooks once made
+_body = None        # [the C form of _coulomb_pair or None, why not] once made
+_controller = None  # (the C form of _pid_gait or None, why not) once made
 _reason = ""
-_body = None      # [the C form of _coulomb_pair or None, why not] once made
 
 
 def plant() -> Dict[str, object]:
@@ -52,6 +56,29 @@ def plant() -> Dict[str, object]:
             hooks[hook] = kernel
         _plant, _reason = hooks, ""
     return _plant
+
+
+def controller():
+    """The C form of the controller's ``_pid_gait`` (``fmus.controller.model``: the gait, the
+    references and the three PIDs' ``pid_law`` of a step over arrays, one call), or None (see
+    ``controller_reason()``)."""
+    global _controller
+    if os.environ.get(ENV, "").strip() == "0":
+        return None
+    if _controller is None:
+        from fmus.common import c_form
+        from fmus.controller import model
+
+        kernel = c_form.compile(model._pid_gait)
+        _controller = (kernel, "" if kernel is not None else c_form.reason() or "the C form could not be made")
+    return _controller[0]
+
+
+def controller_reason() -> str:
+    """Why ``controller()`` gives no C form ('' if it gives one)."""
+    if os.environ.get(ENV, "").strip() == "0":
+        return f"{ENV}=0"
+    return _controller[1] if _controller is not None else ""
 
 
 def reason() -> str:
@@ -88,3 +115,8 @@ def path() -> str:
 def body_path() -> str:
     """How the batch engine steps the coulomb body here: 'C form' or 'numpy: <why>'."""
     return "C form" if body() is not None else f"numpy: {body_reason()}"
+
+
+def controller_path() -> str:
+    """How the batch engine steps the controller here: 'C form' or 'numpy: <why>'."""
+    return "C form" if controller() is not None else f"numpy: {controller_reason()}"

@@ -38,8 +38,9 @@ Plain Python, standard library only: this module ships inside the FMU.
 from __future__ import annotations
 
 import math
+from operator import attrgetter
 
-from fmus.common.elementwise import any_, choose, expm1, float_form, floor, key_of, round9, select, sin
+from fmus.common.elementwise import any_, dual, expm1, floor, key_of, round9, select, sin
 from fmus.controller.variables import ACTUATORS, TABLE
 
 FEEDFORWARD, PID_GAIT = 0, 1
@@ -47,8 +48,72 @@ SOURCE, FOLLOWER = 0, 1
 TWO_PI = 2.0 * math.pi
 
 
+@dual
+def pid_law(e, y, i, d, y_prev, kp_prev, kp, ki, kd, tf, lo, hi, h, aw):
+    """One step of the PID law of the module's docstring at the error ``e = r - y`` and the measurement
+    ``y``, from the state (i, d, y_prev, kp_prev): the state (i, d) after it, v and the duty u.
+
+    ``kp_prev != kp``: the bumpless change of kp (I moves by (kp_prev - kp) e; kp_prev = kp on the
+    first step, and y_prev = y).  ``aw`` is the anti-windup gain 1 - exp(-h/tt), read only where
+    ki != 0 (P or PD: nothing to wind up, and nothing to unwind).  The FMU runs its float form
+    (``PID.update``); the batch engine its C form for the three actuators at once (``_pid_gait``)."""
+    i = select(kp != kp_prev, i + (kp_prev - kp) * e, i)  # bumpless (rare)
+    d = (tf * d - kd * (y - y_prev)) / (tf + h)
+    v = kp * e + i + d
+    u = select(v < lo, lo, select(v > hi, hi, v))
+    i = select(ki != 0.0, i + (ki * h * e + aw * (u - v)), i)
+    return i, d, v, u
+
+
+_pid_law_float = pid_law.float_form
+
+
+@dual
+def _stride(elapsed, period, e1, e2, e3):
+    """(phase 1..4, stride index, fraction of the stride done) of a source ``elapsed`` s after its start,
+    its stride of ``period`` s with phases 1-3 ending at e1-e3 (``Controller.gait_schedule``): rounded
+    to 1e-9 as ``Controller._gait`` does, so that boundaries that fall on a step are hit exactly (the
+    gait of the batch engine, whose points may differ in their timings)."""
+    k = floor(round9(elapsed / period))
+    tau = round9(elapsed - k * period)
+    return select(tau < e1, 1, select(tau < e2, 2, select(tau < e3, 3, 4))), k, tau / period
+
+
+@dual
+def _reference(phase, r1, r2, r3, r4):
+    """The reference r1..r4 of phase 1..4 (``Controller.references``, elementwise)."""
+    return select(phase == 1, r1, select(phase == 2, r2, select(phase == 3, r3, r4)))
+
+
+@dual
+def _pid_gait(elapsed, period, e1, e2, e3, rr1, rr2, rr3, rr4, rc1, rc2, rc3, rc4, rf1, rf2, rf3, rf4, y0, y1, y2,
+              i0, d0, yp0, kpp0, kp0, ki0, kd0, aw0, i1, d1, yp1, kpp1, kp1, ki1, kd1, aw1,
+              i2, d2, yp2, kpp2, kp2, ki2, kd2, aw2, tf, lo, hi, h):
+    """One pid_gait step of a source: ``_stride``, the rear, central and front references of the phase
+    (``_reference`` of rr1-rr4, rc1-rc4, rf1-rf4) and the three PIDs' ``pid_law`` at the measurements
+    y0-y2 (each PID's state i, d, y_prev, kp_prev, gains kp, ki, kd and anti-windup gain aw):
+    (phase, stride, cycle, r_rear, r_central, r_front, then i, d, v, u of each PID).  What
+    ``Controller._compute`` does for a batch of points; the batch engine runs its C form, one call a
+    step for the K points (``orchestrator/batch_kernels.py``)."""
+    phase, k, cycle = _stride(elapsed, period, e1, e2, e3)
+    r0 = _reference(phase, rr1, rr2, rr3, rr4)
+    r1 = _reference(phase, rc1, rc2, rc3, rc4)
+    r2 = _reference(phase, rf1, rf2, rf3, rf4)
+    i0, d0, v0, u0 = pid_law(r0 - y0, y0, i0, d0, yp0, kpp0, kp0, ki0, kd0, tf, lo, hi, h, aw0)
+    i1, d1, v1, u1 = pid_law(r1 - y1, y1, i1, d1, yp1, kpp1, kp1, ki1, kd1, tf, lo, hi, h, aw1)
+    i2, d2, v2, u2 = pid_law(r2 - y2, y2, i2, d2, yp2, kpp2, kp2, ki2, kd2, tf, lo, hi, h, aw2)
+    return phase, k, cycle, r0, r1, r2, i0, d0, v0, u0, i1, d1, v1, u1, i2, d2, v2, u2
+
+
+# the references p_ref_<actuator>_<phase> in the order of _pid_gait's arguments
+_REFERENCES = attrgetter(*(f"p_ref_{a}_{p}" for a in ACTUATORS for p in (1, 2, 3, 4)))
+# the rear, central and front references of phase 1..4 (index 0: none), and each PID's (kp, ki, kd)
+_PHASE_REFERENCES = (None, *(attrgetter(*(f"p_ref_{a}_{p}" for a in ACTUATORS)) for p in (1, 2, 3, 4)))
+_GAINS = tuple(attrgetter(f"kp_{a}", f"ki_{a}", f"kd_{a}") for a in ACTUATORS)
+
+
 class PID:
-    """One discrete PID with filtered derivative, saturation and anti-windup."""
+    """One discrete PID with filtered derivative, saturation and anti-windup (the law: ``pid_law``)."""
 
     __slots__ = ("i", "d", "y_prev", "kp_prev", "v", "u", "_aw_key", "_aw")
 
@@ -65,33 +130,28 @@ class PID:
     def update(self, r, y, kp, ki, kd, tf, tt, lo, hi, h):
         """One step; every argument but h may be a float or an array (a batch of points, elementwise)."""
         e = r - y
-        if (type(e) is float and type(self.i) is float and type(self.d) is float and type(kp) is float
-                and type(ki) is float and type(kd) is float and type(tf) is float and type(tt) is float
-                and type(lo) is float and type(hi) is float):  # one point (the FMU)
-            return self._update_float(e, y, kp, ki, kd, tf, tt, lo, hi, h, tt)  # a float is its own key
-        return self._update(e, y, kp, ki, kd, tf, tt, lo, hi, h, key_of(tt))
+        if self.y_prev is None:  # the first step
+            self.y_prev, self.kp_prev = y, kp
+        if (type(e) is type(self.i) is type(self.d) is type(kp) is type(ki) is type(kd) is type(tf) is type(tt)
+                is type(lo) is type(hi) is float):  # one point (the FMU): the law's float form
+            if ki != 0.0 and self._aw_key != (h, tt):  # a float is its own key
+                self._aw_key, self._aw = (h, tt), -math.expm1(-h / tt)
+            self.i, self.d, self.v, self.u = _pid_law_float(e, y, self.i, self.d, self.y_prev, self.kp_prev, kp, ki,
+                                                            kd, tf, lo, hi, h, self._aw)
+        else:
+            self.i, self.d, self.v, self.u = pid_law(e, y, self.i, self.d, self.y_prev, self.kp_prev, kp, ki, kd, tf,
+                                                     lo, hi, h, self.anti_windup(ki, tt, h))
+        self.kp_prev, self.y_prev = kp, y
+        return self.u
 
-    def _update(self, e, y, kp, ki, kd, tf, tt, lo, hi, h, tt_key):
-        """``update`` with the error ``e = r - y``, elementwise (``tt_key``: ``tt`` as a cache key).  The
-        FMU runs its float form, ``_update_float`` (the same source with the masks read as plain
-        branches: ``float_form``)."""
-        if self.kp_prev is not None and any_(kp != self.kp_prev):  # bumpless change of kp (rare)
-            self.i = select(kp != self.kp_prev, self.i + (self.kp_prev - kp) * e, self.i)
-        self.kp_prev = kp
-        if self.y_prev is None:
-            self.y_prev = y
-        self.d = (tf * self.d - kd * (y - self.y_prev)) / (tf + h)
-        self.y_prev = y
-        v = kp * e + self.i + self.d
-        u = select(v < lo, lo, select(v > hi, hi, v))
-        if any_(ki != 0.0):  # no integrator (P or PD): nothing to wind up, and nothing to unwind
-            if self._aw_key != (h, tt_key):
-                self._aw_key, self._aw = (h, tt_key), -expm1(-h / tt)
-            self.i = select(ki != 0.0, self.i + (ki * h * e + self._aw * (u - v)), self.i)
-        self.v, self.u = v, u
-        return u
-
-    _update_float = float_form(_update)
+    def anti_windup(self, ki, tt, h):
+        """The gain 1 - exp(-h/tt) of ``pid_law`` (cached on (h, tt); for floats or arrays), made only
+        where some ki != 0."""
+        if any_(ki != 0.0):
+            key = (h, key_of(tt))
+            if self._aw_key != key:
+                self._aw_key, self._aw = key, -expm1(-h / tt)
+        return self._aw
 
 
 class Controller:
@@ -102,6 +162,7 @@ class Controller:
             setattr(self, v.name, v.start if v.start is not None else 0)
         self._pids = {a: PID() for a in ACTUATORS}
         self._schedule = None
+        self._pid_gait_c = None  # the batch engine's C form of _pid_gait (orchestrator/batch_kernels.py)
 
     def initialize(self, start_time: float = 0.0) -> None:
         TABLE.check({v.name: getattr(self, v.name) for v in TABLE if v.causality in ("parameter", "input")})
@@ -158,10 +219,7 @@ class Controller:
         holds the stacked schedules and the same rounding is done elementwise."""
         if self._schedule is not None:
             period, (e1, e2, e3) = self._schedule
-            elapsed = t - self._t0
-            k = floor(round9(elapsed / period))
-            tau = round9(elapsed - k * period)
-            return select(tau < e1, 1, select(tau < e2, 2, select(tau < e3, 3, 4))), k, tau / period
+            return _stride(t - self._t0, period, e1, e2, e3)
         durations = self.phase_durations()
         period = sum(durations)
         if self.wave_role == FOLLOWER:
@@ -186,8 +244,8 @@ class Controller:
 
     def references(self, phase: int):
         if type(phase) is int:
-            return tuple(getattr(self, f"p_ref_{a}_{phase}") for a in ACTUATORS)
-        return tuple(choose(phase - 1, [getattr(self, f"p_ref_{a}_{p}") for p in (1, 2, 3, 4)]) for a in ACTUATORS)
+            return _PHASE_REFERENCES[phase](self)
+        return tuple(_reference(phase, *(getattr(self, f"p_ref_{a}_{p}") for p in (1, 2, 3, 4))) for a in ACTUATORS)
 
     # ---------------------------------------------------------------- step
     def _compute(self, t: float, h):
@@ -196,6 +254,9 @@ class Controller:
             self.gait_phase, self.stride_count = 0, 0
             self.p_ref_rear = self.p_ref_central = self.p_ref_front = 0.0
             self.cycle_phase = 0.0
+            return
+        if self._pid_gait_c is not None and h is not None:  # a batch of points: the step in one call in C
+            self._step_batch(self._pid_gait_c, t, h)
             return
         phase, stride, self.cycle_phase = self._gait(t)
         self.gait_phase, self.stride_count = phase, stride
@@ -206,11 +267,36 @@ class Controller:
         meas = (self.p_rear_meas, self.p_central_meas, self.p_front_meas)
         tf, tt, lo, hi = self.pid_tf, self.pid_tt, self.duty_min, self.duty_max
         duties = []
-        for a, r, y in zip(ACTUATORS, refs, meas):
-            duties.append(self._pids[a].update(
-                r, y, getattr(self, f"kp_{a}"), getattr(self, f"ki_{a}"), getattr(self, f"kd_{a}"),
-                tf, tt, lo, hi, h))
+        for a, r, y, gains in zip(ACTUATORS, refs, meas, _GAINS):
+            kp, ki, kd = gains(self)
+            duties.append(self._pids[a].update(r, y, kp, ki, kd, tf, tt, lo, hi, h))
         self.duty_rear, self.duty_central, self.duty_front = duties
+
+    def _step_batch(self, kernel, t, h):
+        """The pid_gait step of a batch of sources (``_schedule`` set) through ``kernel``: ``_pid_gait``
+        or its C form (``orchestrator/batch_kernels.py``); the first step's and the anti-windup gain's
+        bookkeeping of ``PID.update`` around it."""
+        period, (e1, e2, e3) = self._schedule
+        meas = (self.p_rear_meas, self.p_central_meas, self.p_front_meas)
+        tt = self.pid_tt
+        args = [t - self._t0, period, e1, e2, e3, *_REFERENCES(self), *meas]
+        pids = []
+        for a, y, gains in zip(ACTUATORS, meas, _GAINS):
+            pid = self._pids[a]
+            kp, ki, kd = gains(self)
+            if pid.y_prev is None:  # the first step
+                pid.y_prev, pid.kp_prev = y, kp
+            args += (pid.i, pid.d, pid.y_prev, pid.kp_prev, kp, ki, kd, pid.anti_windup(ki, tt, h))
+            pids.append((pid, kp, y))
+        out = kernel(*args, self.pid_tf, self.duty_min, self.duty_max, h)
+        self.gait_phase, self.stride_count, self.cycle_phase = out[0], out[1], out[2]
+        self.p_ref_rear, self.p_ref_central, self.p_ref_front = out[3], out[4], out[5]
+        j = 6
+        for pid, kp, y in pids:
+            pid.i, pid.d, pid.v, pid.u = out[j], out[j + 1], out[j + 2], out[j + 3]
+            pid.kp_prev, pid.y_prev = kp, y
+            j += 4
+        self.duty_rear, self.duty_central, self.duty_front = out[9], out[13], out[17]
 
     def step(self, t: float, h: float) -> None:
         self._compute(t, h)
