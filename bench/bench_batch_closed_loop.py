@@ -12,7 +12,9 @@ target: >= 10x), a list of gait timings and central pressures.  Rows:
 both through ``run_sweep`` in this process (what the CLI calls), the same points, and the results
 are checked equal bit for bit.  ``--scale K1,K2,...`` then times the batch engine alone at other
 batch sizes on a shorter run (``--scale-stop-time``), per point-step, against the binary path's per
-point-step cost measured above: the batch size at which the ratio reaches 10x.  ``--profile`` prints
+point-step cost measured above: the batch size at which the ratio reaches 10x.  ``--split`` times the
+batch step's stages (controller, plant and its carrier, body and its event steps) around their calls,
+per step, over ``--points`` points of ``--stop-time`` s.  ``--profile`` prints
 where the batch step's time goes (cProfile, top functions).  ``--base DIR`` (a checkout of other code,
 e.g. ``git worktree add /tmp/base <commit>``) times the batch engine alone of DIR and of this checkout
 on the same ``--points`` for ``--scale-stop-time`` s, alternately in fresh processes (``--repeat``
@@ -115,6 +117,48 @@ def _batch_alone(n, stop_time, pwm, profile=False):
     return wall / steps
 
 
+def split(n, stop_time, pwm):
+    """Where a batch step's time goes: each stage timed around its call (perf_counter), per step."""
+    import orchestrator.batch as ob
+    from fmus.controller.model import Controller
+    from fmus.pneumatics.model import Pneumatics
+    from fmus.worm_dynamics.model import WormDynamics
+    from orchestrator.batch_events import PWMPerPoint
+
+    acc = {}
+    undo = []
+
+    def wrap(obj, name, key):
+        f = getattr(obj, name)
+
+        def timed(*a, **k):
+            t = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                acc[key] = acc.get(key, 0.0) + time.perf_counter() - t
+        setattr(obj, name, timed)
+        undo.append((obj, name, f))
+
+    wrap(Controller, "step", "controller")
+    wrap(Pneumatics, "_step", "plant (with the carrier)")
+    wrap(PWMPerPoint, "__call__", "  the carrier, point by point")
+    wrap(ob, "body_step_coulomb", "body (with its events)")
+    wrap(WormDynamics, "_step_coulomb", "  events, point by point")
+    try:
+        per_step = _batch_alone(n, stop_time, pwm)
+    finally:
+        for obj, name, f in reversed(undo):
+            setattr(obj, name, f)
+    steps = round(stop_time / 1e-3)
+    print(f"\nwhere a batch step's time goes ({n} points of {stop_time:g} s, {pwm} PWM, us per step):")
+    print(f"  whole step {per_step * 1e6:8.1f}")
+    for key, v in acc.items():
+        print(f"  {key:30s} {v / steps * 1e6:8.1f}")
+    print(f"  {'the rest (the loop, its feeds)':30s} "
+          f"{(per_step - sum(v for k, v in acc.items() if not k.startswith(' ')) / steps) * 1e6:8.1f}")
+
+
 _ALONE = """
 import json, sys, time
 sys.path.insert(0, {root!r})
@@ -177,6 +221,8 @@ def main():
     ap.add_argument("--scale-stop-time", type=float, default=0.5)
     ap.add_argument("--pwm", choices=("averaged", "resolved"), default="resolved")
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--split", action="store_true",
+                    help="time the batch step's stages (controller, plant, carrier, body, events) alone")
     ap.add_argument("--base", default=None, help="compare the batch engine alone with the checkout at this path")
     ap.add_argument("--repeat", type=int, default=3, help="runs per engine with --base (default 3)")
     ap.add_argument("--numpy", action="store_true",
@@ -223,6 +269,8 @@ def main():
                       f"  ratio {per_bin / (per_step / k):6.2f}x", flush=True)
         if args.profile:
             _batch_alone(args.points, args.scale_stop_time, args.pwm, profile=True)
+        if args.split:
+            split(args.points, args.stop_time, args.pwm)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

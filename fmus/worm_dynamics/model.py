@@ -43,7 +43,8 @@ Plain Python, standard library only: this module ships inside the FMU.
 from __future__ import annotations
 
 import math
-from operator import attrgetter
+from itertools import accumulate, repeat
+from operator import attrgetter, mul, truediv
 
 from fmus.common.elementwise import (as_int, dual, float_form, logical_and, logical_not, logical_or, select,
                                      sign, take)
@@ -574,7 +575,7 @@ class WormDynamics:
             d = [sum(aij * xj for aij, xj in zip(row, x)) + bu[r_] for r_, row in enumerate(a)]
             for _ in range(n_terms):
                 terms.append(d)
-                d = [sum(aij * dj for aij, dj in zip(row, d)) for row in a]
+                d = [sum(map(mul, row, d)) for row in a]
 
             cols = list(zip(*terms))  # row r of every term
             counts = range(1, len(terms) + 1)
@@ -615,7 +616,7 @@ class WormDynamics:
                     t = []
                     for _ in range(n_terms):
                         t.append(d)
-                        d = [sum(aij * dj for aij, dj in zip(row, d)) for row in a]
+                        d = [sum(map(mul, row, d)) for row in a]
                     t = cache[k] = list(zip(*t))  # row r of every term
                 return t
 
@@ -640,12 +641,7 @@ class WormDynamics:
 
 def _coefficients(counts, tau):
     """The Taylor coefficients tau^n/n! for n in ``counts`` (1, 2, ...), as ``c_n = c_(n-1) (tau / n)``."""
-    cs = []
-    c = 1.0
-    for n in counts:
-        c *= tau / n
-        cs.append(c)
-    return cs
+    return list(accumulate(map(truediv, repeat(tau), counts), mul))  # c_1 = tau / 1, then c_(n-1) * (tau / n)
 
 
 def _series_row(acc, col, cs):
