@@ -195,8 +195,9 @@ def cmd_sweep(args):
     batch = True if args.batch else (False if args.no_batch else None)
     use_batch, reason = engine_of(args.scenario, overrides, args.fmu_dir, batch, args.scheduler)
     if batch is None:  # the default: say which engine runs, and why not the batch engine
-        print("sweep: batch engine (points stepped together in numpy, bit-identical to the FMUs; --no-batch runs "
-              "the FMUs)" if use_batch else f"sweep: FMUs (not the batch engine: {reason})", file=sys.stderr)
+        print("sweep: batch engine (points stepped together: numpy arrays and the C forms of the models' "
+              "functions, bit-identical to the FMUs; --no-batch runs the FMUs)" if use_batch
+              else f"sweep: FMUs (not the batch engine: {reason})", file=sys.stderr)
     if use_batch:
         from fmus.common.elementwise import transcendental_path
 
@@ -448,7 +449,8 @@ def make_parser():
     s.add_argument("--progress", action="store_true", default=None)
     eng = s.add_mutually_exclusive_group()
     eng.add_argument("--batch", action="store_true",
-                     help="require the batch engine (all points stepped together in numpy arrays, bit-identical to "
+                     help="require the batch engine (all points stepped together in numpy arrays and C forms of "
+                          "the models' functions, bit-identical to "
                           "the FMUs; Section III with paper friction, and the pid_gait closed loop): an error "
                           "if the sweep is not eligible.  Default: the batch engine when eligible, else the FMUs")
     eng.add_argument("--no-batch", action="store_true",
