@@ -28,7 +28,7 @@ from typing import Dict
 ENV = "WORM_BATCH_C"
 
 _plant = None       # the plant's hooks once made
-_body = None        # [the C form of _coulomb_pair or None, why not] once made
+_body = None        # (the C form of _coulomb_pair or None, why not) once made
 _controller = None  # (the C form of _pid_gait or None, why not) once made
 _reason = ""
 
@@ -58,53 +58,54 @@ def plant() -> Dict[str, object]:
     return _plant
 
 
+def _single(cache: str, module: str, name: str):
+    """The C form of ``module.name``, made once (cached in the module global ``cache`` with its
+    reason), or None."""
+    if os.environ.get(ENV, "").strip() == "0":
+        return None
+    made = globals()[cache]
+    if made is None:
+        import importlib
+
+        from fmus.common import c_form
+
+        kernel = c_form.compile(getattr(importlib.import_module(module), name))
+        made = globals()[cache] = (kernel, "" if kernel is not None else c_form.reason() or "the C form could not be made")
+    return made[0]
+
+
+def _single_reason(cache: str) -> str:
+    if os.environ.get(ENV, "").strip() == "0":
+        return f"{ENV}=0"
+    made = globals()[cache]
+    return made[1] if made is not None else ""
+
+
 def controller():
     """The C form of the controller's ``_pid_gait`` (``fmus.controller.model``: the gait, the
     references and the three PIDs' ``pid_law`` of a step over arrays, one call), or None (see
     ``controller_reason()``)."""
-    global _controller
-    if os.environ.get(ENV, "").strip() == "0":
-        return None
-    if _controller is None:
-        from fmus.common import c_form
-        from fmus.controller import model
-
-        kernel = c_form.compile(model._pid_gait)
-        _controller = (kernel, "" if kernel is not None else c_form.reason() or "the C form could not be made")
-    return _controller[0]
+    return _single("_controller", "fmus.controller.model", "_pid_gait")
 
 
 def controller_reason() -> str:
     """Why ``controller()`` gives no C form ('' if it gives one)."""
-    if os.environ.get(ENV, "").strip() == "0":
-        return f"{ENV}=0"
-    return _controller[1] if _controller is not None else ""
+    return _single_reason("_controller")
+
+
+def body():
+    """The C form of ``fmus.worm_dynamics.model._coulomb_pair`` over arrays, or None (see ``body_reason()``)."""
+    return _single("_body", "fmus.worm_dynamics.model", "_coulomb_pair")
+
+
+def body_reason() -> str:
+    """Why ``body()`` gives no C form ('' if it does)."""
+    return _single_reason("_body")
 
 
 def reason() -> str:
     """Why ``plant()`` gave no C forms ('' if it did or was not asked yet)."""
     return _reason
-
-
-def body():
-    """The C form of ``fmus.worm_dynamics.model._coulomb_pair`` over arrays, or None (see ``body_reason()``)."""
-    global _body
-    if os.environ.get(ENV, "").strip() == "0":
-        return None
-    if _body is None:
-        from fmus.common import c_form
-        from fmus.worm_dynamics import model
-
-        kernel = c_form.compile(model._coulomb_pair)
-        _body = [kernel, "" if kernel is not None else c_form.reason() or "the C form could not be made"]
-    return _body[0]
-
-
-def body_reason() -> str:
-    """Why ``body()`` gives no C form ('' if it does)."""
-    if os.environ.get(ENV, "").strip() == "0":
-        return f"{ENV}=0"
-    return "" if _body is None else _body[1]
 
 
 def path() -> str:
