@@ -389,18 +389,15 @@ class WormDynamics:
         bound, s0, s1 = self.surface_boundary, self.surface_scale_0, self.surface_scale_1
         kit = _kit(self.n)
         mu, m, x = kit.mu(self), kit.m(self), kit.x(self)
-        # the float form first: exact for floats (the FMU) and for arrays wherever the surface choice is
-        # one for all points; a choice over an array of positions raises, and the elementwise form does it
-        for limit in (_friction_limit.float_form, _friction_limit):
-            try:
-                out = [limit(mu[0], m[0], g, x[0], bound, s0, s1)]
-                for i in range(1, self.n):
-                    at = bl if i == 1 else i * bl
-                    out.append(limit(mu[i], m[i], g, at + x[i], bound, s0, s1))
-                return out
-            except ValueError:  # "the truth value of an array ... is ambiguous"
-                if limit is _friction_limit:
-                    raise
+        # the float form (no dispatch per mass) wherever the surface choice is one branch: positions
+        # and boundary floats (the FMU; the rest may be arrays, the float form's arithmetic takes them)
+        floats = type(bound) is float and all(type(v) is float for v in x)
+        limit = _friction_limit.float_form if floats else _friction_limit
+        out = [limit(mu[0], m[0], g, x[0], bound, s0, s1)]
+        for i in range(1, self.n):
+            at = bl if i == 1 else i * bl
+            out.append(limit(mu[i], m[i], g, at + x[i], bound, s0, s1))
+        return out
 
     def _applied(self, x, fa):
         """Non-friction forces on each mass (springs, dampers, actuators)."""
