@@ -42,20 +42,31 @@ def plant() -> Dict[str, object]:
         _reason = f"{ENV}=0"
         return {}
     if _plant is None:
-        from fmus.common import c_form
         from fmus.pneumatics import model
 
         hooks = {}
         for hook, fn, ints in (("_rk4_arrays", model._rk4, ("n",)), ("_three_arrays", model._three_pressures, ()),
                                ("_end_arrays", model._step_end, ()), ("_duty_arrays", model._three_duties, ()),
                                ("_reading_arrays", model._three_readings, ("bits",))):
-            kernel = c_form.compile(fn, ints=ints)
+            kernel, why = _compile(fn, ints)
             if kernel is None:
-                _plant, _reason = {}, c_form.reason() or f"the C form of {fn.__name__} could not be made"
+                _plant, _reason = {}, why
                 return _plant
             hooks[hook] = kernel
         _plant, _reason = hooks, ""
     return _plant
+
+
+def _compile(fn, ints):
+    """(the C form of fn, '') or (None, why not): no compiler, a failed compile or probe, or a function
+    written outside the subset c_form translates (a model edited by hand: the batch then runs numpy)."""
+    from fmus.common import c_form
+
+    try:
+        kernel = c_form.compile(fn, ints=ints)
+    except c_form.TranslationError as exc:
+        return None, f"no C form of {fn.__name__}: {exc}"
+    return kernel, "" if kernel is not None else c_form.reason() or f"the C form of {fn.__name__} could not be made"
 
 
 def _single(cache: str, module: str, name: str):
@@ -67,10 +78,7 @@ def _single(cache: str, module: str, name: str):
     if made is None:
         import importlib
 
-        from fmus.common import c_form
-
-        kernel = c_form.compile(getattr(importlib.import_module(module), name))
-        made = globals()[cache] = (kernel, "" if kernel is not None else c_form.reason() or "the C form could not be made")
+        made = globals()[cache] = _compile(getattr(importlib.import_module(module), name), ())
     return made[0]
 
 

@@ -75,3 +75,19 @@ def test_without_a_compiler_the_batch_falls_back_to_numpy_and_says_why(monkeypat
     monkeypatch.setattr(c_form, "reason", lambda: "no C compiler found (cc/gcc)")
     assert batch_kernels.plant() == {}
     assert batch_kernels.path() == "numpy: no C compiler found (cc/gcc)"
+
+
+def test_a_model_function_outside_the_translatable_subset_falls_back_to_numpy_and_says_which(monkeypatch):
+    from fmus.common import c_form
+    from orchestrator import batch_kernels
+
+    def refuse(fn, ints=()):
+        raise c_form.TranslationError(f"{fn.__name__} (model.py:12): a while loop")
+
+    monkeypatch.setattr(batch_kernels, "_plant", None)
+    monkeypatch.setattr(batch_kernels, "_body", None)
+    monkeypatch.setattr(c_form, "compile", refuse)
+    assert batch_kernels.plant() == {}
+    assert batch_kernels.path() == "numpy: no C form of _rk4: _rk4 (model.py:12): a while loop"
+    assert batch_kernels.body() is None
+    assert batch_kernels.body_reason() == "no C form of _coulomb_pair: _coulomb_pair (model.py:12): a while loop"
