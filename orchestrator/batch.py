@@ -25,7 +25,7 @@ the reason by ``eligible``, and sweeps then run the FMUs.
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Dict, List, Mapping, Sequence, Tuple
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -42,6 +42,7 @@ from .batch_events import PneumaticsPerPoint, PWMPerPoint, body_step_coulomb
 from .batch_stack import stack
 from .errors import ScenarioError
 from .monolithic import CONNECTIONS, make_model
+from .recorder import Result
 from .scenario import load_scenario
 
 _WIRING = {("controller", "f_a", "worm_dynamics", "f_a"), ("controller", "mu1", "worm_dynamics", "mu1"),
@@ -192,8 +193,22 @@ def _stacked(values):
 
 
 def run_batch(source, points: Sequence[Mapping[str, object]], finals: Sequence[str], overrides=None,
-              fmu_dir=None) -> List[Dict[str, float]]:
-    """The final values of ``finals`` for each point (a dict of overrides), in order."""
+              fmu_dir=None, record: Optional[Sequence[str]] = None):
+    """The final values of ``finals`` for each point (a dict of overrides), in order.
+
+    With ``record`` (a list of ``component.variable``, may be empty; closed loop only) each point also
+    records its scenario's ``[record]`` signals plus those of ``record`` not among them, as
+    ``run_scenario`` does: the result is then a list of (finals, ``Result``) pairs (see
+    :func:`run_scenarios`)."""
+    if record is not None:
+        scenarios = []
+        for p in points:
+            sc = load_scenario(source, dict(overrides or {}, **p), fmu_dir)
+            for sig in record:
+                if tuple(sig.split(".", 1)) not in sc.record:
+                    sc.record.append(tuple(sig.split(".", 1)))
+            scenarios.append(sc)
+        return run_scenarios(scenarios, finals, record=True)
     base = load_scenario(source, overrides, fmu_dir)
     reason = eligible(base)
     if reason:
@@ -255,18 +270,77 @@ def run_batch(source, points: Sequence[Mapping[str, object]], finals: Sequence[s
     return out
 
 
-def _run_closed_loop(scenarios, finals: Sequence[str], h: float, n_steps: int, t0: float) -> List[Dict[str, float]]:
-    """The closed loop, the points grouped by their plant and body parameters."""
+# the most bytes one batch's recording array may take: larger generations are split into batches
+RECORD_LIMIT_BYTES = 1 << 30
+
+
+def record_rows(n_steps: int, every: int) -> int:
+    """Rows the Master records: one at t0, then one every ``every`` steps."""
+    return 1 + n_steps // every
+
+
+def run_scenarios(scenarios, finals: Sequence[str], record: bool = False):
+    """The batch engine on loaded point scenarios (one per point, e.g. ``sweep.point_scenario``).
+
+    Without ``record``: the final values of ``finals`` per point.  With ``record`` (the closed loop
+    only): per point a pair (finals, ``orchestrator.recorder.Result``), the result holding the
+    scenario's ``record`` columns (time first) at the Master's rows, equal bit for bit to
+    ``run_scenario``'s result for that point (``tests/test_batch_record.py``).  All points must
+    record the same signals at the same interval."""
+    base = scenarios[0]
+    reason = eligible(base)
+    if reason:
+        raise ScenarioError(f"batch engine: {reason}", base.path)
+    for sc in scenarios:
+        reason = _mode_reason(sc)
+        if reason:
+            raise ScenarioError(f"batch engine: {reason}", sc.path)
+    h, n_steps, t0 = base.step_size, base.n_steps, base.start_time
+    if any((sc.step_size, sc.n_steps, sc.start_time) != (h, n_steps, t0) for sc in scenarios):
+        raise ScenarioError("batch engine: all points need the same time grid", base.path)
+    if not record:
+        if "pneumatics" in base.components:
+            return _run_closed_loop(scenarios, finals, h, n_steps, t0)
+        raise ScenarioError("batch engine: run_scenarios covers the closed loop (Section III: run_batch)", base.path)
+    if "pneumatics" not in base.components:
+        raise ScenarioError("batch engine: signals are recorded in the closed loop only (Section III gives "
+                            "final values only)", base.path)
+    if any((list(sc.record), sc.record_interval) != (list(base.record), base.record_interval) for sc in scenarios):
+        raise ScenarioError("batch engine: all points need the same [record] signals and interval", base.path)
+    columns = ["{}.{}".format(*s) for s in base.record]
+    every = int(round(base.record_interval / h))
+    values, data = _run_closed_loop(scenarios, finals, h, n_steps, t0, columns, every)
+    return [(v, Result(["time"] + columns, d, {"status": "completed", "engine": "batch"}))
+            for v, d in zip(values, data)]
+
+
+def _run_closed_loop(scenarios, finals: Sequence[str], h: float, n_steps: int, t0: float,
+                     record: Optional[Sequence[str]] = None, every: int = 1):
+    """The closed loop, the points grouped by their plant and body parameters.  With ``record``: also
+    each point's recorded (rows, 1 + columns) array, the groups split into batches whose recording
+    array fits ``RECORD_LIMIT_BYTES``."""
     params = [{c: _params(sc, c) for c in _CLOSED_ORDER} for sc in scenarios]
     groups: Dict[Tuple, List[int]] = defaultdict(list)
     for i, p in enumerate(params):
         groups[tuple(tuple(sorted(p[c].items())) for c in ("pneumatics", "worm_dynamics"))].append(i)
     out: List[Dict[str, float]] = [dict() for _ in scenarios]
-    for idx in groups.values():
-        values = run_closed_loop_group([params[i] for i in idx], finals, h, n_steps, t0)
-        for j, i in enumerate(idx):
-            out[i] = {f: float(values[f][j]) for f in finals}
-    return out
+    if record is None:
+        for idx in groups.values():
+            values = run_closed_loop_group([params[i] for i in idx], finals, h, n_steps, t0)
+            for j, i in enumerate(idx):
+                out[i] = {f: float(values[f][j]) for f in finals}
+        return out
+    data: List[Optional[np.ndarray]] = [None] * len(scenarios)
+    per_point = record_rows(n_steps, every) * (1 + len(record)) * 8
+    most = max(1, RECORD_LIMIT_BYTES // per_point)
+    for group in groups.values():
+        for start in range(0, len(group), most):
+            idx = group[start: start + most]
+            values, rows = run_closed_loop_group([params[i] for i in idx], finals, h, n_steps, t0, record, every)
+            for j, i in enumerate(idx):
+                out[i] = {f: float(values[f][j]) for f in finals}
+                data[i] = rows[j]
+    return out, data
 
 
 def _scalar_models(component: str, params: Sequence[Mapping[str, object]], t0: float) -> list:
@@ -283,10 +357,16 @@ def _full(value, k: int) -> np.ndarray:
 
 
 def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], finals: Sequence[str], h: float,
-                          n_steps: int, t0: float) -> Dict[str, np.ndarray]:
+                          n_steps: int, t0: float, record: Optional[Sequence[str]] = None, every: int = 1):
     """K closed-loop points with the same plant and body, stepped together: final values of ``finals``
     (``component.variable``), one array element per point.  The loop is that of
-    ``orchestrator.monolithic.run_closed_loop`` (which equals the FMU binaries bit for bit)."""
+    ``orchestrator.monolithic.run_closed_loop`` (which equals the FMU binaries bit for bit).
+
+    With ``record`` (``component.variable`` columns) returns (finals, data): ``data`` is one
+    preallocated (K, rows, 1 + columns) array, ``data[j]`` point j's rows as ``Master.run`` records
+    them (time first; a row at t0, then every ``every`` steps at ``t0 + (n + 1) h``, after the whole
+    Gauss-Seidel step; Integers as floats; a recorded input is the value last set).  Points first:
+    each point's rows are then one contiguous block, the layout of ``run_scenario``'s result."""
     k = len(params)
     ctrls = _scalar_models("controller", [p["controller"] for p in params], t0)
     for c in ctrls:
@@ -315,18 +395,54 @@ def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], 
         for dv, sm, sv in feeds[comp]:
             setattr(model, dv, getattr(sm, sv))
 
+    rec = data = None
+    if record is not None:
+        feed, rec, data = _recording(models, feeds, feed, record, k, n_steps, every)
     for comp in _CLOSED_ORDER:  # inputs at t_0 follow the initial outputs
         feed(comp)
+    if rec is not None:
+        rec(0, t0)
     with quiet_numpy():
-        _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb, body_kernel)
+        _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb, body_kernel, rec, every)
     out = {}
     for f in finals:
         comp, var = f.split(".", 1)
         out[f] = np.broadcast_to(np.asarray(getattr(models[comp], var), dtype=float), (k,))
-    return out
+    return out if record is None else (out, data)
 
 
-def _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb, body_kernel=None):
+def _recording(models, feeds, feed, record: Sequence[str], k: int, n_steps: int, every: int):
+    """(feed, rec, data) for a recorded run: ``data`` the (K, rows, 1 + columns) array, ``rec(r, t)``
+    fills its row r, ``feed`` the loop's feed that also keeps a copy of each recorded input it sets
+    (the value last set, as the FMU holds it, even if its source array is later changed in place)."""
+    data = np.empty((k, record_rows(n_steps, every), 1 + len(record)))
+    driven = {(dc, dv) for dc in feeds for dv, _, _ in feeds[dc]}
+    last_set: Dict[Tuple[str, str], np.ndarray] = {}
+    sources = []
+    for col, name in enumerate(record, start=1):
+        comp, var = name.split(".", 1)
+        if (comp, var) in driven:
+            sources.append((col, None, (comp, var)))
+        else:  # an output, or an input nothing drives (its parameter value)
+            sources.append((col, models[comp], var))
+    kept = {key for _, m, key in sources if m is None}
+
+    def feed_and_keep(comp):
+        feed(comp)
+        for dv, _, _ in feeds[comp]:
+            if (comp, dv) in kept:
+                last_set[(comp, dv)] = np.array(getattr(models[comp], dv), dtype=float)
+
+    def rec(r: int, t: float) -> None:
+        row = data[:, r]
+        row[:, 0] = t
+        for col, model, var in sources:
+            row[:, col] = last_set[var] if model is None else getattr(model, var)
+
+    return (feed_and_keep if kept else feed), rec, data
+
+
+def _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb, body_kernel=None, rec=None, every=1):
     plant_per_point = None
     for n in range(n_steps):
         t = t0 + n * h
@@ -343,3 +459,5 @@ def _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb, body_kernel=No
             body_step_coulomb(B, bodies, t, h, body_kernel)
         else:
             B.step(t, h)
+        if rec is not None and (n + 1) % every == 0:  # after the whole Gauss-Seidel step, as the Master
+            rec((n + 1) // every, t0 + (n + 1) * h)
