@@ -83,3 +83,28 @@ def test_recording_is_refused_for_section_iii_with_the_reason(fmu_dir):
     sc = load_scenario(SCENARIOS / "fig4a.toml", {"simulation.stop_time": 0.1}, fmu_dir)
     with pytest.raises(ScenarioError, match="closed loop only"):
         run_scenarios([sc], [], record=True)
+
+
+def test_a_recorded_input_is_the_value_last_set_even_if_its_source_changes_in_place():
+    from orchestrator.batch import _recording
+
+    class Model:
+        pass
+
+    src, dst = Model(), Model()
+    src.y = np.array([1.0, 2.0])
+    models, feeds = {"a": src, "b": dst}, {"a": [], "b": [("u", src, "y")]}
+
+    def feed(comp):
+        for dv, sm, sv in feeds[comp]:
+            setattr(models[comp], dv, getattr(sm, sv))
+
+    feed_and_keep, rec, data = _recording(models, feeds, feed, ["b.u", "a.y", "b.k"], 2, 1, 1)
+    dst.k = 5  # an input nothing drives: its value, as a float
+    feed_and_keep("a")
+    feed_and_keep("b")
+    rec(0, 0.0)
+    src.y[:] = [3.0, 4.0]  # the source's array changed in place after the input was set
+    rec(1, 1e-3)
+    assert data.shape == (2, 2, 4)
+    assert data[:, 1].tolist() == [[1e-3, 1.0, 3.0, 5.0], [1e-3, 2.0, 4.0, 5.0]]
