@@ -23,8 +23,9 @@ run (recorded automatically), or a dotted path into the scenario's analysis summ
 How it runs: ``scipy.optimize.differential_evolution`` with ``vectorized=True`` hands over a whole
 generation at once; the generation's new points run across ``workers`` processes through the run
 path of sweeps (``orchestrator.run_scenario``, or the batch engine ``orchestrator/batch.py`` in
-``sweep``'s chunks when the scenario is eligible and every metric is a ``final.*`` value), in the
-sweep's worker pool (``orchestrator/workerpool.py``): a worker that dies (killed, or a native crash
+``sweep``'s chunks when the scenario is eligible: its final values when every metric is a
+``final.*`` value, else, in the closed loop, its recorded signals, analysed point by point as
+``run_scenario`` does, ``evaluate_recorded``), in the sweep's worker pool (``orchestrator/workerpool.py``): a worker that dies (killed, or a native crash
 in an FMU binary) fails only the run it held, recorded as failed, and a fresh worker takes its
 place; SIGTERM or Ctrl-C stop the search and terminate the workers.
 Constraints are scipy ``NonlinearConstraint`` s (feasibility first, no weights to tune) fed from the
@@ -214,21 +215,68 @@ def evaluate_point(args):
 
     t0 = time.perf_counter()
     try:
-        sc = point_scenario(source, point, base_overrides, fmu_dir)
-        have = set(sc.record)
-        for m in metrics:
-            head, _, rest = m.partition(".")
-            if head in SIGNAL_STATS and "." in rest and tuple(rest.split(".", 1)) not in have:
-                sc.record.append(tuple(rest.split(".", 1)))
-                have.add(tuple(rest.split(".", 1)))
-        needs_analysis = any(m.partition(".")[0] not in SIGNAL_STATS for m in metrics)
-        res = run_scenario(sc, None, keep=True, write_csv=False, plots=False, analysis=needs_analysis)
+        sc = _with_metric_signals(point_scenario(source, point, base_overrides, fmu_dir), metrics)
+        res = run_scenario(sc, None, keep=True, write_csv=False, plots=False, analysis=_needs_analysis(metrics))
         if res.summary["status"] != "completed":  # Ctrl-C / SIGTERM inside the point: not a result
             return index, None, res.summary["status"], time.perf_counter() - t0
         analysis = res.summary.get("analysis")
         return index, {m: metric_value(m, res, analysis) for m in metrics}, None, time.perf_counter() - t0
     except Exception as exc:  # recorded, the search goes on (the point counts as infeasible)
         return index, None, f"{type(exc).__name__}: {exc}".replace("\n", " | "), time.perf_counter() - t0
+
+
+def _with_metric_signals(sc, metrics: Sequence[str]):
+    """The point's scenario recording also the signals its ``max.``/``min.``/... metrics need."""
+    have = set(sc.record)
+    for m in metrics:
+        head, _, rest = m.partition(".")
+        if head in SIGNAL_STATS and "." in rest and tuple(rest.split(".", 1)) not in have:
+            sc.record.append(tuple(rest.split(".", 1)))
+            have.add(tuple(rest.split(".", 1)))
+    return sc
+
+
+def _needs_analysis(metrics: Sequence[str]) -> bool:
+    return any(m.partition(".")[0] not in SIGNAL_STATS for m in metrics)
+
+
+def evaluate_recorded(args):
+    """Worker: a list of points in one recorded run of the closed-loop batch engine
+    (``orchestrator.batch.run_scenarios``), then per point what ``evaluate_point`` does after its run:
+    the analysis ``run_scenario`` makes (``analysis.analyze`` on the point's own scenario) and the
+    metrics.  One (index, values or None, error or None, seconds) per point: a point whose analysis
+    fails, or whose recorded signals are not finite (the FMU run stops there), fails alone."""
+    source, items, metrics, fmu_dir, base_overrides = args
+    from .analysis import analyze
+    from .batch import run_scenarios
+    from .errors import SignalError
+    from .sweep import point_scenario
+
+    t0 = time.perf_counter()
+    try:
+        scenarios = [_with_metric_signals(point_scenario(source, p, base_overrides, fmu_dir), metrics)
+                     for _, p in items]
+        runs = run_scenarios(scenarios, [], record=True)
+    except Exception as exc:  # the whole chunk is recorded as failed, with the reason
+        msg = f"{type(exc).__name__}: {exc}".replace("\n", " | ")
+        return [(i, None, msg, 0.0) for i, _ in items]
+    shared = (time.perf_counter() - t0) / max(1, len(items))
+    out = []
+    for (i, _), sc, (_, res) in zip(items, scenarios, runs):
+        t1 = time.perf_counter()
+        try:
+            bad = ~np.isfinite(res.data[:, 1:])
+            if bad.any():
+                r, c = np.argwhere(bad)[0]
+                comp, var = res.columns[1 + c].split(".", 1)
+                raise SignalError(comp, var, float(res.data[r, 1 + c]), float(res.time[r]))
+            analysis = analyze(res, sc, None, False)[0] if _needs_analysis(metrics) and len(res.time) else None
+            values = {m: metric_value(m, res, analysis) for m in metrics}
+            out.append((i, values, None, shared + time.perf_counter() - t1))
+        except Exception as exc:  # recorded, the search goes on (the point counts as infeasible)
+            out.append((i, None, f"{type(exc).__name__}: {exc}".replace("\n", " | "),
+                        shared + time.perf_counter() - t1))
+    return out
 
 
 def batch_usable(scenario, problem: Problem) -> str:
@@ -239,8 +287,9 @@ def batch_usable(scenario, problem: Problem) -> str:
     if reason:
         return reason
     others = [m for m in problem.metrics if not m.startswith("final.")]
-    if others:
-        return f"the batch engine gives final values only, not {', '.join(others)}"
+    if others and "pneumatics" not in scenario.components:
+        return (f"the batch engine records signals in the closed loop only (Section III: final values only), "
+                f"not {', '.join(others)}")
     if any(v.name.startswith(("worm_dynamics.", "pneumatics.")) for v in problem.variables):
         return "the batch engine batches points with one body and plant (the variables change them)"
     return ""
@@ -421,19 +470,24 @@ def _runner(src, problem: Problem, fmu_dir, overrides, workers: int, use_batch: 
         if use_batch:
             from .sweep import _run_chunk
 
-            finals = [m[len("final."):] for m in metrics]
+            # final values only: the batch's finals; any other metric: a recorded batch run, analysed
+            finals_only = all(m.startswith("final.") for m in metrics)
+            fn = _run_chunk if finals_only else evaluate_recorded
+            what = [m[len("final."):] for m in metrics] if finals_only else metrics
             n_chunks = max(1, min(workers, len(points)))
             chunks = [points[k::n_chunks] for k in range(n_chunks)]
-            jobs = [(src, c, finals, fmu_dir, dict(overrides)) for c in chunks if c]
+            jobs = [(src, c, what, fmu_dir, dict(overrides)) for c in chunks if c]
             if len(jobs) == 1:
-                results = iter([_run_chunk(jobs[0])])
+                results = iter([fn(jobs[0])])
             else:
-                pool = _pool(pool_box, _run_chunk, workers)
+                pool = _pool(pool_box, fn, workers)
                 results = (chunk if death is None else [(i, None, death, 0.0) for i, _ in job[1]]
                            for job, chunk, death in pool.run(jobs))
             for chunk in results:
                 for i, vals, err, secs in chunk:
-                    yield i, ({f"final.{f}": v for f, v in vals.items()} if vals is not None else None), err, secs
+                    if finals_only and vals is not None:
+                        vals = {f"final.{f}": v for f, v in vals.items()}
+                    yield i, vals, err, secs
             return
         jobs = [(src, i, p, metrics, fmu_dir, dict(overrides)) for i, p in points]
         if scheduler:

@@ -340,7 +340,7 @@ def test_shipped_optimisation_scenarios_load(fmu_dir):
     gait = load_scenario(SCENARIOS / "optimize_gait.toml", None, fmu_dir)
     p = parse_problem(gait)
     assert p.names == ["controller.protrusion_time", "controller.stance_time"]
-    assert batch_usable(gait, p)  # closed loop: the FMU path
+    assert batch_usable(gait, p) == ""  # closed loop: the batch engine, recording the signals it analyses
     ff = load_scenario(SCENARIOS / "optimize_feedforward.toml", None, fmu_dir)
     assert batch_usable(ff, parse_problem(ff)) == ""
 
@@ -521,3 +521,40 @@ def test_readme_feedforward_claim_the_optimum_is_a_beat_off_the_diagonal(fmu_dir
     assert 4.5 < diagonal < 5.2
     assert x[41] > 6.4 > diagonal
     assert x[42] < 0.5 * x[41]
+
+
+def _gait_runs(fmu_dir, out, batch, workers=1):
+    """optimize_gait, two generations of 8 s runs (complete strides), in-process FMUs or the batch."""
+    ov = {"simulation.stop_time": 8.0}
+    s = run_optimize(SCENARIOS / "optimize_gait.toml", out, workers=workers, fmu_dir=fmu_dir, budget=20,
+                     batch=batch, overrides=ov)
+    return s, [{k: v for k, v in r.items() if k != "seconds"} for r in _history(out)]
+
+
+@pytest.mark.parametrize("fail", [False, True])
+def test_recorded_batch_optimisation_equals_the_fmu_path_row_for_row(fmu_dir, tmp_path, monkeypatch, fail):
+    """Non-final metrics (steady speed, late inflations from the analysis; max pressures) through the
+    recorded batch: history.csv equal to the FMU path's, a failed analysis failing its point alone."""
+    if fail:  # an analysis that fails at some points: those fail, the search goes on
+        import orchestrator.analysis as analysis
+
+        real = analysis.analyze
+
+        def flaky(result, scenario, *a, **kw):
+            if scenario.components["controller"].parameters["protrusion_time"] > 1.8:
+                raise ValueError("flaky analysis")
+            return real(result, scenario, *a, **kw)
+
+        monkeypatch.setattr(analysis, "analyze", flaky)
+    sb, batch = _gait_runs(fmu_dir, tmp_path / "batch", None)
+    sf, fmu = _gait_runs(fmu_dir, tmp_path / "fmu", False)
+    assert sb["engine"] == "batch" and sb["engine_note"] == ""
+    assert sf["engine"].startswith("fmu") and sf["engine_note"] == ""
+    assert len(batch) == len(fmu) == 20 and batch == fmu
+    ok = [r for r in batch if r["status"] == "ok"]
+    assert len({r["metrics.steady_speed_m_s"] for r in ok}) == len(ok) > 5
+    assert all(math.isfinite(float(r["max.pneumatics.p_central"])) for r in ok)
+    if fail:
+        failed = [r for r in batch if r["status"] == "failed"]
+        assert failed and all(r["error"] == "ValueError: flaky analysis" for r in failed)
+    assert sb["optimum"] == sf["optimum"] and sb["status"] == "completed"
