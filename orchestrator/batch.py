@@ -16,6 +16,11 @@ It covers, Gauss-Seidel in the order shown, the time grid the same for all point
   point by the scalar event loop, and so are the resolved carrier's open intervals (each point's
   coils); Newton solves and PWM-averaging branches run per element.
 
+The closed loop can also record signals (``run_scenarios(..., record=True)``, ``run_batch(...,
+record=[...])``): the scenario's ``[record]`` columns at the Master's rows into one preallocated
+(points, rows, columns) array, per point a ``Result`` equal bit for bit to ``run_scenario``'s
+(``tests/test_batch_record.py``); ``optimize`` analyses those for metrics other than final values.
+
 Points may differ in any controller parameter; points that differ in a body or plant parameter are
 run in separate batches (those parameters shape the discretisation and the branches; ``eligible``
 refuses a closed-loop sweep over them: one batch per value is slower than the FMUs).  Anything

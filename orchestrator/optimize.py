@@ -25,9 +25,9 @@ generation at once; the generation's new points run across ``workers`` processes
 path of sweeps (``orchestrator.run_scenario``, or the batch engine ``orchestrator/batch.py`` in
 ``sweep``'s chunks when the scenario is eligible: its final values when every metric is a
 ``final.*`` value, else, in the closed loop, its recorded signals, analysed point by point as
-``run_scenario`` does, ``evaluate_recorded``), in the sweep's worker pool (``orchestrator/workerpool.py``): a worker that dies (killed, or a native crash
-in an FMU binary) fails only the run it held, recorded as failed, and a fresh worker takes its
-place; SIGTERM or Ctrl-C stop the search and terminate the workers.
+``run_scenario`` does, ``evaluate_recorded``), in the sweep's worker pool
+(``orchestrator/workerpool.py``): a worker that dies (killed, or a native crash in an FMU binary)
+fails only the run it held, recorded as failed, and a fresh worker takes its place; SIGTERM or Ctrl-C stop the search and terminate the workers.
 Constraints are scipy ``NonlinearConstraint`` s (feasibility first, no weights to tune) fed from the
 same runs.  Every finished run is appended to ``history.csv`` at once; running again into the same
 folder replays the same (seeded) search and takes every point already recorded from the table,
