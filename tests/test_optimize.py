@@ -558,3 +558,24 @@ def test_recorded_batch_optimisation_equals_the_fmu_path_row_for_row(fmu_dir, tm
         failed = [r for r in batch if r["status"] == "failed"]
         assert failed and all(r["error"] == "ValueError: flaky analysis" for r in failed)
     assert sb["optimum"] == sf["optimum"] and sb["status"] == "completed"
+
+
+def test_a_recorded_batch_point_with_a_non_finite_signal_fails_alone_as_the_master_would_fail_it(fmu_dir, monkeypatch):
+    import orchestrator.batch as batch
+
+    real = batch.run_scenarios
+
+    def with_a_nan(scenarios, finals, record=False):
+        runs = real(scenarios, finals, record)
+        res = runs[1][1]
+        res.data[7, res.columns.index("pneumatics.p_central")] = float("nan")
+        return runs
+
+    monkeypatch.setattr(batch, "run_scenarios", with_a_nan)
+    problem = optimize.parse_problem(optimize.load_scenario(SCENARIOS / "optimize_gait.toml", None, fmu_dir))
+    items = [(0, {"controller.protrusion_time": 0.8, "controller.stance_time": 1.7}),
+             (1, {"controller.protrusion_time": 0.9, "controller.stance_time": 1.8})]
+    out = optimize.evaluate_recorded((str(SCENARIOS / "optimize_gait.toml"), items, problem.metrics, fmu_dir,
+                                      {"simulation.stop_time": 0.5}))
+    assert [o[0] for o in out] == [0, 1] and out[0][1] is not None and out[0][2] is None
+    assert out[1][1] is None and out[1][2].startswith("SignalError: pneumatics.p_central = nan at t = 0.007 s")
