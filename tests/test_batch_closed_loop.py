@@ -70,14 +70,14 @@ def test_controller_pid_gait_on_arrays_equals_each_scalar_controller(path):
     assert len(seen) > 10 and len({c.stride_count for c in scalars}) > 1
 
 
-def _closed_loop_group(stop_time=0.4):
+def _closed_loop_group(fmu_dir, stop_time=0.4):
     """run_closed_loop_group on four paper-experiment points that differ in their gaits and gains."""
     from fmus.common.vartable import PSI
     from orchestrator.batch import _params, run_closed_loop_group
     from orchestrator.scenario import load_scenario
     from tests.conftest import SCENARIOS
 
-    sc = load_scenario(SCENARIOS / "paper_experiment.toml", {"simulation.stop_time": stop_time})
+    sc = load_scenario(SCENARIOS / "paper_experiment.toml", {"simulation.stop_time": stop_time}, fmu_dir)
     params = []
     for pt, st, pc, kp in ((1.6, 2.4, 3.0, None), (0.1, 0.15, 2.6, 9e-4), (0.2, 0.12, 3.2, None), (0.15, 0.3, 3.0, 2e-4)):
         p = {c: dict(_params(sc, c)) for c in ("controller", "pneumatics", "worm_dynamics")}
@@ -91,7 +91,7 @@ def _closed_loop_group(stop_time=0.4):
     return sc.n_steps, {f: [float(v).hex() for v in out[f]] for f in finals}
 
 
-def test_the_batch_steps_the_controller_through_the_c_form_of_pid_gait(monkeypatch):
+def test_the_batch_steps_the_controller_through_the_c_form_of_pid_gait(fmu_dir, monkeypatch):
     """One call of _pid_gait's C form a step, and the very values of the numpy path (which equals the
     FMU binaries: the tests above); a kernel off by one ulp in one duty of one point is seen."""
     from orchestrator import batch_kernels
@@ -101,7 +101,7 @@ def test_the_batch_steps_the_controller_through_the_c_form_of_pid_gait(monkeypat
         pytest.skip(f"no C form: {batch_kernels.controller_reason()}")
     monkeypatch.setenv("WORM_BATCH_C", "0")
     assert batch_kernels.controller() is None and batch_kernels.controller_path() == "numpy: WORM_BATCH_C=0"
-    _, numpy_path = _closed_loop_group()
+    _, numpy_path = _closed_loop_group(fmu_dir)
     monkeypatch.delenv("WORM_BATCH_C")
     calls = []
 
@@ -110,7 +110,7 @@ def test_the_batch_steps_the_controller_through_the_c_form_of_pid_gait(monkeypat
         return kernel(*args)
 
     monkeypatch.setattr(batch_kernels, "controller", lambda: spy)
-    n_steps, c_path = _closed_loop_group()
+    n_steps, c_path = _closed_loop_group(fmu_dir)
     assert calls == [len(kernel.params)] * n_steps
     assert c_path == numpy_path
     assert len(set(c_path["controller.gait_phase"])) > 1 and len(set(c_path["controller.duty_central"])) > 2
@@ -121,7 +121,7 @@ def test_the_batch_steps_the_controller_through_the_c_form_of_pid_gait(monkeypat
         return out
 
     monkeypatch.setattr(batch_kernels, "controller", lambda: broken)
-    assert _closed_loop_group()[1] != numpy_path
+    assert _closed_loop_group(fmu_dir)[1] != numpy_path
 
 
 def test_without_a_compiler_the_batch_controller_steps_in_numpy_and_says_why(monkeypatch):
