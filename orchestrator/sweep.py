@@ -388,8 +388,8 @@ def _run_points(scenario, out, table, keys, points, finals, done, todo, workers,
             n = 0
             pool = None
             try:
-                if len(cjobs) == 1:
-                    results = iter([_run_chunk(cjobs[0])])
+                if len(cjobs) <= 1:  # one chunk here, or none (a rerun of a finished sweep)
+                    results = iter([_run_chunk(j) for j in cjobs])
                 else:
                     pool = executor or ProcessPoolExecutor(max_workers=len(cjobs))
                     results = (f.result() for f in as_completed([pool.submit(_run_chunk, j) for j in cjobs]))

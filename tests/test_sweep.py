@@ -150,3 +150,28 @@ def test_sweep_outputs_plot_keys_and_overrides_are_checked(fmu_dir, tmp_path):
     bad = small(tmp_path, extra='[sweep.plot]\nx = "controller.phy"\n')
     with pytest.raises(ScenarioError, match="x = 'controller.phy' is not a swept parameter"):
         run_sweep(bad, tmp_path / "c", fmu_dir=fmu_dir)
+
+
+@pytest.mark.parametrize("batch", [None, False], ids=["batch engine", "FMUs"])
+def test_rerunning_a_finished_sweep_reuses_every_point(fmu_dir, tmp_path, batch):
+    """A full rerun into the same --out computes nothing (no pool of zero workers): 0 computed, N reused."""
+    sc = small(tmp_path, stop=0.5, num=2)
+    out = tmp_path / "out"
+    first = table(run_sweep(sc, out, workers=2, fmu_dir=fmu_dir, batch=batch))
+    assert json.loads((out / "summary.json").read_text())["engine"] == ("batch" if batch is None else "fmu")
+    again = table(run_sweep(sc, out, workers=2, fmu_dir=fmu_dir, batch=batch))
+    s = json.loads((out / "summary.json").read_text())
+    assert (s["computed"], s["reused"], s["failed"]) == (0, 4, 0)
+    assert again == first
+
+
+def test_rerunning_a_finished_closed_loop_batch_sweep_on_the_command_line(fmu_dir, tmp_path):
+    from tests.test_batch_closed_loop import _closed_loop_sweep
+
+    sc = _closed_loop_sweep(tmp_path, stop_time=0.2)
+    cmd = [sys.executable, "-m", "orchestrator.cli", "sweep", str(sc), "--out", str(tmp_path / "out"),
+           "--workers", "2", "--in-process", "--fmu-dir", str(fmu_dir)]
+    for computed, reused in ((4, 0), (0, 4)):
+        r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        assert f"{computed} points computed, {reused} reused, 0 failed" in r.stdout and "batch engine" in r.stdout
