@@ -172,13 +172,11 @@ def check_sweep(scenario, keys, finals, overrides) -> None:
                             scenario.path)
 
 
-def fingerprint(scenario, keys, points, finals) -> str:
-    """What the results of a sweep depend on: the scenario (overrides applied), the points, the FMUs' code."""
+def _fmu_ids(scenario) -> Dict[str, str]:
+    """Each component's FMU code: the hash pythonfmu names, else the file's own."""
     import hashlib
-    import json
     import zipfile
 
-    raw = {k: v for k, v in scenario.raw.items() if k != "sweep"}
     fmus = {}
     for name, spec in scenario.components.items():
         try:
@@ -186,9 +184,100 @@ def fingerprint(scenario, keys, points, finals) -> str:
                 fmus[name] = z.read("resources/slavemodule.txt").decode().strip()  # names the code's hash
         except (KeyError, OSError, zipfile.BadZipFile):
             fmus[name] = hashlib.sha256(Path(spec.fmu).read_bytes()).hexdigest()
+    return fmus
+
+
+def _hash(raw, keys, points, finals, fmus) -> str:
+    import hashlib
+    import json
+
     blob = json.dumps({"scenario": raw, "keys": keys, "points": points, "finals": finals, "fmus": fmus},
                       sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def fingerprint(scenario, keys, points, finals) -> str:
+    """What the results of a sweep depend on: the scenario (overrides applied), the points, the FMUs' code."""
+    raw = {k: v for k, v in scenario.raw.items() if k != "sweep"}
+    return _hash(raw, keys, points, finals, _fmu_ids(scenario))
+
+
+# Settings that choose how the same model code runs, not what it computes (the in-process classes,
+# the binaries and the batch engine give the same bits: tests/test_pure_vs_binary.py, test_batch*.py)
+_NOT_IDENTITY = ("simulation.execution",)
+
+
+def _flat(tree, prefix="") -> Dict[str, object]:
+    """Nested tables as {"a.b.c": value} (arrays are values)."""
+    out = {}
+    for k, v in tree.items():
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def sweep_identity(scenario, keys, points, finals, overrides) -> Tuple[str, dict]:
+    """(fingerprint, parts) of a sweep: what its results depend on, without the execution mode.
+
+    The parts (kept in sweep.json) let a refused rerun say what differs."""
+    import copy
+
+    raw = copy.deepcopy({k: v for k, v in scenario.raw.items() if k != "sweep"})
+    sim = raw.get("simulation")
+    if isinstance(sim, dict):
+        sim.pop("execution", None)
+    fmus = _fmu_ids(scenario)
+    given = {k: v for k, v in (overrides or {}).items() if k not in _NOT_IDENTITY}
+    parts = {"scenario": _flat(raw),  # overrides applied
+             "overrides": given, "keys": list(keys), "points": _hash({}, [], points, [], {}),
+             "n_points": len(points), "finals": list(finals), "fmus": fmus}
+    import json
+
+    parts = json.loads(json.dumps(parts, default=str))
+    return _hash(raw, keys, points, finals, fmus), parts
+
+
+def _show(v) -> str:
+    return "(not set)" if v is _MISSING else repr(v)
+
+
+_MISSING = object()
+
+
+def _changes(old: dict, new: dict, limit: int = 3) -> str:
+    names = sorted(set(old) | set(new), key=str)
+    diff = [f"{n} {_show(old.get(n, _MISSING))} then, {_show(new.get(n, _MISSING))} now" for n in names
+            if old.get(n, _MISSING) != new.get(n, _MISSING)]
+    return "; ".join(diff[:limit]) + (f"; and {len(diff) - limit} more" if len(diff) > limit else "")
+
+
+def identity_difference(old: Optional[dict], new: dict) -> str:
+    """What differs between the parts of two sweeps, for people ('' if that cannot be told)."""
+    if not isinstance(old, dict):
+        return ""
+    out = []
+    if old.get("overrides") != new["overrides"]:
+        out.append("the overrides differ: " + _changes(old.get("overrides") or {}, new["overrides"]))
+    # the scenario file's own part: what no --set of either run covers
+    cli = {k if k.startswith("simulation.") else "components.{}.parameters.{}".format(*k.split(".", 1))
+           for k in set(old.get("overrides") or {}) | set(new["overrides"]) if "." in k}
+    of, nf = ({k: v for k, v in (d or {}).items() if k not in cli} for d in (old.get("scenario"), new["scenario"]))
+    if of != nf:
+        out.append("the scenario differs: " + _changes(of, nf))
+    if old.get("keys") != new["keys"]:
+        out.append(f"the swept parameters differ: {', '.join(old.get('keys') or [])} then, "
+                   f"{', '.join(new['keys'])} now")
+    elif old.get("points") != new["points"]:
+        out.append(f"the points differ ({old.get('n_points')} then, {new['n_points']} now)")
+    if old.get("finals") != new["finals"]:
+        out.append(f"the outputs differ: {', '.join(old.get('finals') or [])} then, {', '.join(new['finals'])} now")
+    if old.get("fmus") != new["fmus"]:
+        of, nf = old.get("fmus") or {}, new["fmus"]
+        which = sorted(n for n in set(of) | set(nf) if of.get(n) != nf.get(n))
+        out.append(f"the FMUs differ: {', '.join(which)} (other model code)")
+    return "; ".join(out)
 
 
 def _sample(kind, keys, params, sw, path):
@@ -300,7 +389,8 @@ def run_sweep(source, out_dir, workers: Optional[int] = None, overrides=None, fm
     """Run every point not yet in ``out_dir/sweep.csv``; returns the table's path.
 
     Finished points are reused only when the folder holds the same sweep (same scenario and
-    overrides, same points and outputs, same FMU code); otherwise this raises, or with
+    overrides, same points and outputs, same FMU code; the execution mode, binary or in-process,
+    gives the same bits and does not count); otherwise this raises saying what differs, or with
     ``restart=True`` discards the old table.  ``batch=True`` steps the points together in numpy
     arrays (``orchestrator/batch.py``: Section III with the paper friction law, and the closed loop;
     the same model code, bit-identical results), split across ``workers``
@@ -317,18 +407,26 @@ def run_sweep(source, out_dir, workers: Optional[int] = None, overrides=None, fm
     out.mkdir(parents=True, exist_ok=True)
     table = out / "sweep.csv"
     meta = out / "sweep.json"
-    fp = fingerprint(scenario, keys, points, finals)
+    fp, parts = sweep_identity(scenario, keys, points, finals, overrides)
     if table.exists():
         import json
 
-        old = json.loads(meta.read_text()).get("fingerprint") if meta.exists() else None
-        if old != fp:
+        try:
+            old_meta = json.loads(meta.read_text()) if meta.exists() else {}
+        except ValueError:
+            old_meta = {}
+        old = old_meta.get("fingerprint") if isinstance(old_meta, dict) else None
+        # a table written before the execution mode left the identity: its fingerprint has it
+        if old != fp and old != fingerprint(scenario, keys, points, finals):
             if not restart:
+                why = identity_difference(old_meta.get("identity") if isinstance(old_meta, dict) else None, parts)
                 raise ScenarioError(
-                    f"{table} holds the points of a different sweep (the scenario, the overrides, the points "
-                    f"or the FMUs changed); use another --out, or --restart to discard them")
+                    f"{table} holds the points of a different sweep ("
+                    + (why or "the scenario, the overrides, the points or the FMUs changed")
+                    + "); use another --out, or --restart to discard them")
             table.unlink()
-    write_summary(meta, {"fingerprint": fp, "scenario": str(scenario.path), "overrides": dict(overrides or {})})
+    write_summary(meta, {"fingerprint": fp, "scenario": str(scenario.path), "overrides": dict(overrides or {}),
+                         "identity": parts})
     done = _done(table)
     todo = [(i, p) for i, p in enumerate(points) if i not in done]
     header = ["point"] + keys + finals + ["status", "error", "seconds"]

@@ -175,3 +175,47 @@ def test_rerunning_a_finished_closed_loop_batch_sweep_on_the_command_line(fmu_di
         r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, r.stderr
         assert f"{computed} points computed, {reused} reused, 0 failed" in r.stdout and "batch engine" in r.stdout
+
+
+def _fmus_with_other_code(fmu_dir, tmp_path, name):
+    """A copy of the FMUs where ``name`` claims other model code (its resources/slavemodule.txt)."""
+    import shutil
+    import zipfile
+
+    out = tmp_path / "other_fmus"
+    shutil.copytree(fmu_dir, out)
+    src, dst = fmu_dir / f"{name}.fmu", out / f"{name}.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            if item.filename == "resources/slavemodule.txt":
+                data = data + b"-edited"
+            zout.writestr(item, data)
+    return out
+
+
+def test_the_execution_mode_is_not_part_of_a_sweeps_identity_and_a_refusal_says_what_differs(fmu_dir, tmp_path):
+    from orchestrator import ScenarioError
+
+    sc = small(tmp_path, stop=0.5, num=2)
+    out = tmp_path / "out"
+    for batch in (None, False):  # the batch engine and the FMU path, with and without the in-process classes
+        for ov in ({"simulation.execution": "in-process"}, {}):
+            run_sweep(sc, out, workers=1, fmu_dir=fmu_dir, overrides=ov, batch=batch)
+            s = json.loads((out / "summary.json").read_text())
+            assert s["reused"] + s["computed"] == 4 and s["failed"] == 0
+    assert s["reused"] == 4
+    with pytest.raises(ScenarioError, match=r"different sweep \(the overrides differ: worm_dynamics\.k \(not set\) "
+                                            r"then, 100\.0 now\)"):
+        run_sweep(sc, out, workers=1, fmu_dir=fmu_dir, overrides={"worm_dynamics.k": 100.0})
+    sc.write_text(sc.read_text().replace("stop_time = 0.5", "stop_time = 0.25"))
+    with pytest.raises(ScenarioError, match=r"the scenario differs: simulation\.stop_time 0\.5 then, 0\.25 now\)"):
+        run_sweep(sc, out, workers=1, fmu_dir=fmu_dir)
+    sc.write_text(sc.read_text().replace("stop_time = 0.25", "stop_time = 0.5").replace("num = 2", "num = 3"))
+    with pytest.raises(ScenarioError, match=r"the points differ \(4 then, 6 now\)"):
+        run_sweep(sc, out, workers=1, fmu_dir=fmu_dir)
+    sc.write_text(sc.read_text().replace("num = 3", "num = 2"))
+    with pytest.raises(ScenarioError, match=r"the FMUs differ: controller \(other model code\)\)"):
+        run_sweep(sc, out, workers=1, fmu_dir=_fmus_with_other_code(fmu_dir, tmp_path, "controller"))
+    run_sweep(sc, out, workers=1, fmu_dir=fmu_dir)
+    assert json.loads((out / "summary.json").read_text())["reused"] == 4
