@@ -10,7 +10,8 @@ references of the phase and the three PIDs' ``pid_law``, a few dozen numpy calls
 
 ``plant()`` gives the hooks the plant's ``_step`` calls on arrays (its RK4 substeps, its pressure
 solves and the end of its step), or ``{}``, and then ``reason()`` says why (no C compiler, the compile failed, or
-``WORM_BATCH_C=0`` in the environment, which turns them off: the numpy path, for comparisons).
+``WORM_BATCH_C=0`` in the environment, or off/false/no in any case, which turns them off: the numpy
+path, for comparisons; 1/on/true/yes or unset keep them on, any other value warns once on stderr).
 
 ``body()`` gives the C form of the body's coulomb step without events
 (``fmus.worm_dynamics.model._coulomb_pair``: the segment in the modes at the step's start, its event
@@ -26,6 +27,29 @@ import os
 from typing import Dict
 
 ENV = "WORM_BATCH_C"
+OFF = ("0", "off", "false", "no")
+ON = ("", "1", "on", "true", "yes")
+_warned = set()  # the unrecognised values already warned about
+
+
+def off() -> bool:
+    """Does ``WORM_BATCH_C`` turn the C forms off?  0/off/false/no (any case); an unrecognised value
+    keeps them on, with a one-line warning on stderr naming it (once per value)."""
+    value = os.environ.get(ENV, "")
+    word = value.strip().lower()
+    if word in OFF:
+        return True
+    if word not in ON and value not in _warned:
+        import sys
+
+        _warned.add(value)
+        print(f"worm-cosim: warning: {ENV}={value!r} is not one of {'/'.join(OFF)} (C forms off) or "
+              f"{'/'.join(ON[1:])} (on); the batch engine keeps its C forms", file=sys.stderr)
+    return False
+
+
+def _off_reason() -> str:
+    return f"{ENV}={os.environ.get(ENV, '').strip()}"
 
 _plant = None       # the plant's hooks once made
 _body = None        # (the C form of _coulomb_pair or None, why not) once made
@@ -38,8 +62,8 @@ def plant() -> Dict[str, object]:
     ``_reading_arrays``: the C forms of ``_rk4``, ``_three_pressures``, ``_step_end``, ``_three_duties``
     and ``_three_readings``), or {} (see ``reason()``)."""
     global _plant, _reason
-    if os.environ.get(ENV, "").strip() == "0":
-        _reason = f"{ENV}=0"
+    if off():
+        _reason = _off_reason()
         return {}
     if _plant is None:
         from fmus.pneumatics import model
@@ -72,7 +96,7 @@ def _compile(fn, ints):
 def _single(cache: str, module: str, name: str):
     """The C form of ``module.name``, made once (cached in the module global ``cache`` with its
     reason), or None."""
-    if os.environ.get(ENV, "").strip() == "0":
+    if off():
         return None
     made = globals()[cache]
     if made is None:
@@ -83,8 +107,8 @@ def _single(cache: str, module: str, name: str):
 
 
 def _single_reason(cache: str) -> str:
-    if os.environ.get(ENV, "").strip() == "0":
-        return f"{ENV}=0"
+    if off():
+        return _off_reason()
     made = globals()[cache]
     return made[1] if made is not None else ""
 
@@ -114,6 +138,23 @@ def body_reason() -> str:
 def reason() -> str:
     """Why ``plant()`` gave no C forms ('' if it did or was not asked yet)."""
     return _reason
+
+
+def what_runs(coulomb: bool = True) -> str:
+    """What a closed-loop batch step runs here, for people: which functions run as C forms and which
+    in numpy (and why), e.g. 'numpy arrays and the C forms of the plant's, the body's and the
+    controller's functions'.  ``coulomb``: the body's C form applies (coulomb friction) or not."""
+    parts = [("the plant's", path())] + ([("the body's", body_path())] if coulomb else []) + \
+        [("the controller's", controller_path())]
+    c = [n for n, p in parts if not p.startswith("numpy")]
+    slow = [(n, p.split(": ", 1)[1]) for n, p in parts if p.startswith("numpy")]
+    names = lambda ns: ns[0] if len(ns) == 1 else ", ".join(ns[:-1]) + " and " + ns[-1]  # noqa: E731
+    text = "numpy arrays" + (f" and the C forms of {names(c)} functions" if c else "")
+    if slow and len({why for _, why in slow}) == 1 and not c:
+        return text + f", not the C forms ({slow[0][1]})"
+    for n, why in slow:
+        text += f", {n} functions in numpy ({why})"
+    return text
 
 
 def path() -> str:

@@ -194,10 +194,26 @@ def cmd_sweep(args):
     overrides = _overrides(args.set, args.in_process)
     batch = True if args.batch else (False if args.no_batch else None)
     use_batch, reason = engine_of(args.scenario, overrides, args.fmu_dir, batch, args.scheduler)
-    if batch is None:  # the default: say which engine runs, and why not the batch engine
-        print("sweep: batch engine (points stepped together: numpy arrays and the C forms of the models' "
-              "functions, bit-identical to the FMUs; --no-batch runs the FMUs)" if use_batch
-              else f"sweep: FMUs (not the batch engine: {reason})", file=sys.stderr)
+    # say which engine runs, and why (the default: why not the batch engine)
+    if use_batch:
+        from .sweep import closed_loop
+
+        closed = closed_loop(args.scenario, overrides, args.fmu_dir)
+        what = "numpy arrays"  # Section III: no C forms of model functions
+        if closed:
+            from fmus.worm_dynamics.model import COULOMB
+
+            from . import batch_kernels
+            from .batch import _params
+            from .scenario import load_scenario
+
+            body = _params(load_scenario(args.scenario, overrides, args.fmu_dir), "worm_dynamics")
+            what = batch_kernels.what_runs(coulomb=int(body["friction_model"]) == COULOMB)
+        if batch is None:
+            print(f"sweep: batch engine (points stepped together: {what}, "
+                  f"bit-identical to the FMUs; --no-batch runs the FMUs)", file=sys.stderr)
+    elif batch is None:
+        print(f"sweep: FMUs (not the batch engine: {reason})", file=sys.stderr)
     if use_batch:
         from fmus.common.elementwise import transcendental_path
 
@@ -205,11 +221,7 @@ def cmd_sweep(args):
         if path.startswith("math mapped"):  # numpy's sin/exp/... not exact here and no C loops
             print(f"sweep: sin/exp/log/pow map Python's math over the points (exact, slower): the C loops "
                   f"(fmus/common/vector_libm.py) are not available: {path.split(': ', 1)[1]}", file=sys.stderr)
-        from .sweep import closed_loop
-
-        if closed_loop(args.scenario, overrides, args.fmu_dir):
-            from . import batch_kernels
-
+        if closed:
             if not batch_kernels.plant():
                 print(f"sweep: the closed loop's plant steps in numpy, not its C forms ({batch_kernels.reason()}): "
                       f"slower than the FMUs below a few dozen points (--no-batch runs the FMUs)", file=sys.stderr)

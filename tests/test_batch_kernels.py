@@ -59,11 +59,53 @@ def test_a_sweep_without_the_c_forms_says_the_plant_steps_in_numpy(fmu_dir, tmp_
 
     sc = _closed_loop_sweep(tmp_path, stop_time=0.02)
     assert main(["sweep", str(sc), "--out", str(tmp_path / "a"), "--workers", "1", "--fmu-dir", str(fmu_dir)]) == 0
-    assert "numpy, not its C forms" not in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "numpy, not its C forms" not in err
+    assert ("sweep: batch engine (points stepped together: numpy arrays and the C forms of the plant's, the body's "
+            "and the controller's functions, bit-identical to the FMUs") in err, err
     monkeypatch.setenv(batch_kernels.ENV, "0")
     assert main(["sweep", str(sc), "--out", str(tmp_path / "b"), "--workers", "1", "--fmu-dir", str(fmu_dir)]) == 0
     err = capsys.readouterr().err
+    # the engine's line says what runs: no C forms, and why (not a line that contradicts the next)
+    assert ("sweep: batch engine (points stepped together: numpy arrays, not the C forms (WORM_BATCH_C=0), "
+            "bit-identical to the FMUs") in err, err
+    assert "C forms of" not in err, err
     assert "sweep: the closed loop's plant steps in numpy, not its C forms (WORM_BATCH_C=0)" in err, err
+
+
+@pytest.mark.parametrize("value", ["0", "off", "OFF", "False", "no", " No "])
+def test_the_c_forms_are_turned_off_by_0_off_false_or_no_in_any_case(monkeypatch, capsys, value):
+    from orchestrator import batch_kernels
+
+    monkeypatch.setenv(batch_kernels.ENV, value)
+    assert batch_kernels.plant() == {} and batch_kernels.body() is None and batch_kernels.controller() is None
+    assert batch_kernels.path() == f"numpy: WORM_BATCH_C={value.strip()}"
+    assert batch_kernels.body_path() == batch_kernels.controller_path() == f"numpy: WORM_BATCH_C={value.strip()}"
+    assert batch_kernels.what_runs() == f"numpy arrays, not the C forms (WORM_BATCH_C={value.strip()})"
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("value", ["", "1", "on", "TRUE", "yes"])
+def test_the_c_forms_stay_on_for_1_on_true_yes_or_unset(monkeypatch, capsys, value):
+    from orchestrator import batch_kernels
+
+    monkeypatch.setenv(batch_kernels.ENV, value)
+    assert batch_kernels.plant() and batch_kernels.path() == "C forms", batch_kernels.reason()
+    assert batch_kernels.what_runs(coulomb=False) == ("numpy arrays and the C forms of the plant's and the "
+                                                      "controller's functions")
+    assert capsys.readouterr().err == ""
+
+
+def test_an_unrecognised_worm_batch_c_warns_once_naming_the_value(monkeypatch, capsys):
+    from orchestrator import batch_kernels
+
+    monkeypatch.setattr(batch_kernels, "_warned", set())
+    monkeypatch.setenv(batch_kernels.ENV, "nope")
+    assert batch_kernels.plant() and batch_kernels.body() is not None  # still on
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "warning: WORM_BATCH_C='nope' is not one of 0/off/false/no" in err, err
+    batch_kernels.controller()
+    assert capsys.readouterr().err == ""  # once
 
 
 def test_without_a_compiler_the_batch_falls_back_to_numpy_and_says_why(monkeypatch):
