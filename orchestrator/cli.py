@@ -209,9 +209,11 @@ def cmd_sweep(args):
 
             body = _params(load_scenario(args.scenario, overrides, args.fmu_dir), "worm_dynamics")
             what = batch_kernels.what_runs(coulomb=int(body["friction_model"]) == COULOMB)
-        if batch is None:
-            print(f"sweep: batch engine (points stepped together: {what}, "
-                  f"bit-identical to the FMUs; --no-batch runs the FMUs)", file=sys.stderr)
+        print(f"sweep: batch engine{', as --batch asks' if batch else ''} (points stepped together: {what}, "
+              f"bit-identical to the FMUs; --no-batch runs the FMUs)", file=sys.stderr)
+    elif batch is False:
+        print(f"sweep: FMUs (--no-batch{'; --in-process: their Python classes' if args.in_process else ''})",
+              file=sys.stderr)
     elif batch is None:
         print(f"sweep: FMUs (not the batch engine: {reason})", file=sys.stderr)
     if use_batch:

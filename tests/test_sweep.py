@@ -219,3 +219,21 @@ def test_the_execution_mode_is_not_part_of_a_sweeps_identity_and_a_refusal_says_
         run_sweep(sc, out, workers=1, fmu_dir=_fmus_with_other_code(fmu_dir, tmp_path, "controller"))
     run_sweep(sc, out, workers=1, fmu_dir=fmu_dir)
     assert json.loads((out / "summary.json").read_text())["reused"] == 4
+
+
+@pytest.mark.parametrize("flags,line", [
+    ([], "sweep: batch engine (points stepped together: numpy arrays, bit-identical to the FMUs; --no-batch runs "
+         "the FMUs)"),
+    (["--batch"], "sweep: batch engine, as --batch asks (points stepped together: numpy arrays, bit-identical"),
+    (["--no-batch"], "sweep: FMUs (--no-batch)"),
+    (["--no-batch", "--in-process"], "sweep: FMUs (--no-batch; --in-process: their Python classes)"),
+])
+def test_stderr_says_which_engine_runs_whatever_the_flags(fmu_dir, tmp_path, capsys, flags, line):
+    from orchestrator.cli import main
+
+    sc = small(tmp_path, stop=0.1, num=1)
+    assert main(["sweep", str(sc), "--out", str(tmp_path / "out"), "--workers", "1", "--fmu-dir", str(fmu_dir)]
+                + flags) == 0
+    err = capsys.readouterr().err
+    assert line in err, err
+    assert err.count("sweep: batch engine") + err.count("sweep: FMUs") == 1, err
