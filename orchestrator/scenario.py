@@ -218,7 +218,7 @@ class _Lines:
                     idx = counts[table]
                 self.entries.append((no, table, idx, None))
                 continue
-            km = re.match(r"^\s*([A-Za-z0-9_.\-\"]+)\s*=", line)
+            km = re.match(r"^\s*(\"[^\"]*\"|[A-Za-z0-9_.\-\"]+)\s*=", line)  # a quoted key may hold "a,b"
             if km:
                 key = km.group(1).strip('"')
                 self.entries.append((no, table, idx, key))

@@ -41,107 +41,126 @@ from .recorder import write_atomic, write_summary
 from .scenario import load_scenario
 
 
+def _at(scenario, table: str, key=None):
+    """(path, line) of ``[table] key`` in the scenario's file, for an error (line None if not found there,
+    e.g. a [sweep] inherited through ``extends``)."""
+    path = scenario.path
+    if path is None:
+        return None, None
+    from .scenario import _Lines
+
+    try:
+        lines = _Lines(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError):
+        return path, None
+    return path, lines.find(table, key) or (lines.find(table) if key is not None else None)
+
+
 def _number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
-def _values(key, spec, path):
+def _values(key, spec, scenario):
     if isinstance(spec, list):
         if not spec:
-            raise ScenarioError(f"[sweep.parameters] {key!r} = []: give at least one value", path)
+            raise ScenarioError(f"[sweep.parameters] {key!r} = []: give at least one value", *_at(scenario, "sweep.parameters", key))
         return spec
     if isinstance(spec, dict) and {"start", "stop", "num"} <= set(spec):
         extra = set(spec) - {"start", "stop", "num"}
         if extra:
             raise ScenarioError(f"[sweep.parameters] {key!r}: unknown key {sorted(extra)[0]!r} (give start, stop, num)",
-                                path)
+                                *_at(scenario, "sweep.parameters", key))
         if not (_number(spec["start"]) and _number(spec["stop"])):
             raise ScenarioError(f"[sweep.parameters] {key!r}: start = {spec['start']!r}, stop = {spec['stop']!r} "
-                                f"must be finite numbers", path)
+                                f"must be finite numbers", *_at(scenario, "sweep.parameters", key))
         num = spec["num"]
         if isinstance(num, bool) or not isinstance(num, int) or not 1 <= num <= 10 ** 7:
             raise ScenarioError(f"[sweep.parameters] {key!r}: num = {num!r} must be a whole number of points "
-                                f">= 1", path)
+                                f">= 1", *_at(scenario, "sweep.parameters", key))
         return [float(v) for v in np.linspace(float(spec["start"]), float(spec["stop"]), num)]
-    raise ScenarioError(f"[sweep.parameters] {key!r}: give a list or {{ start, stop, num }}", path)
+    raise ScenarioError(f"[sweep.parameters] {key!r}: give a list or {{ start, stop, num }}", *_at(scenario, "sweep.parameters", key))
 
 
 def points_of(scenario) -> Tuple[List[str], List[Dict[str, object]]]:
     """The sweep's parameter keys and its points (each a dict key -> value)."""
+    from .scenario import _close
+
     sw = scenario.sweep
-    path = scenario.path
     for key in sw:
         if key not in SWEEP_KEYS:
-            from .scenario import _close
-
-            raise ScenarioError(f"unknown key sweep.{key}{_close(key, SWEEP_KEYS)}", path)
+            raise ScenarioError(f"unknown key sweep.{key}{_close(key, SWEEP_KEYS)}", *_at(scenario, "sweep", key))
     params = sw.get("parameters", {})
     if not isinstance(params, dict) or not params:
-        raise ScenarioError("the scenario has no [sweep.parameters]", path)
+        raise ScenarioError("the scenario has no [sweep.parameters]", *_at(scenario, "sweep"))
     keys = list(params)
+    kind = sw.get("kind", "grid")
+    if kind not in SWEEP_KINDS:
+        raise ScenarioError(f"[sweep] kind = {kind!r} is not {', '.join(SWEEP_KINDS[:-1])} or {SWEEP_KINDS[-1]}"
+                            f"{_close(str(kind), SWEEP_KINDS)}", *_at(scenario, "sweep", "kind"))
     for key in keys:
         for target in key.split(","):
-            _check_target(scenario, target.strip(), f"[sweep.parameters] {key!r}")
-    kind = sw.get("kind", "grid")
+            _check_target(scenario, target.strip(), f"[sweep.parameters] {key!r}", at=("sweep.parameters", key))
     if kind in ("random", "lhs"):
-        return keys, _sample(kind, keys, params, sw, path)
-    values = [_values(k, params[k], path) for k in keys]
+        return keys, _sample(kind, keys, params, sw, scenario)
+    values = [_values(k, params[k], scenario) for k in keys]
     if kind == "grid":
         combos = itertools.product(*values)
-    elif kind == "list":
-        if len({len(v) for v in values}) != 1:
-            raise ScenarioError("[sweep] kind = \"list\" needs lists of equal length", path)
-        combos = zip(*values)
     else:
-        raise ScenarioError(f"[sweep] kind = {kind!r} is not grid, list, random or lhs", path)
+        if len({len(v) for v in values}) != 1:
+            raise ScenarioError("[sweep] kind = \"list\" needs lists of equal length", *_at(scenario, "sweep", "kind"))
+        combos = zip(*values)
     return keys, [dict(zip(keys, c)) for c in combos]
 
 
 SWEEP_KEYS = ("kind", "parameters", "outputs", "plot", "samples", "seed")
+SWEEP_KINDS = ("grid", "list", "random", "lhs")
 SWEEP_PLOT_KEYS = ("kind", "x", "y", "z", "group", "title", "labels", "group_labels", "file", "x_scale", "z_scale")
 SWEEP_PLOT_KINDS = ("heatmap", "curve")
 _SIM_KEYS = ("stop_time", "step_size", "start_time", "algorithm")
 
 
-def _check_target(scenario, target: str, where: str, causalities=("parameter", "input")) -> None:
-    """A swept parameter or a recorded output must exist: say which, and the closest names."""
+def _check_target(scenario, target: str, where: str, causalities=("parameter", "input"), at=None) -> None:
+    """A swept parameter or a recorded output must exist: say which, and the closest names.
+    ``at``: (table, key) of the name in the scenario file, for the line."""
     from .scenario import _close
 
-    path = scenario.path
+    path = _at(scenario, *at) if at is not None else (scenario.path, None)
     if "." not in target:
-        raise ScenarioError(f"{where}: {target!r} must be \"component.variable\"", path)
+        raise ScenarioError(f"{where}: {target!r} must be \"component.variable\"", *path)
     comp, var = target.split(".", 1)
     if comp == "simulation" and "parameter" in causalities:
         if var not in _SIM_KEYS:
-            raise ScenarioError(f"{where}: simulation.{var} cannot be swept{_close(var, _SIM_KEYS)}", path)
+            raise ScenarioError(f"{where}: simulation.{var} cannot be swept{_close(var, _SIM_KEYS)}", *path)
         return
     if comp not in scenario.components:
-        raise ScenarioError(f"{where}: no component {comp!r}{_close(comp, scenario.components)}", path)
+        raise ScenarioError(f"{where}: no component {comp!r}{_close(comp, scenario.components)}", *path)
     info = scenario.components[comp].info
     v = info.variables.get(var)
     if v is None:
         raise ScenarioError(f"{where}: component {comp!r} has no variable {var!r}{_close(var, info.variables)}",
-                            path)
+                            *path)
     if v.causality not in causalities:
         raise ScenarioError(f"{where}: {target} is {'an' if v.causality[0] in 'aeiou' else 'a'} {v.causality}; "
-                            f"expected {' or '.join(causalities)}", path)
+                            f"expected {' or '.join(causalities)}", *path)
 
 
 def _finals(scenario) -> List[str]:
     outputs = scenario.sweep.get("outputs", {})
     if not isinstance(outputs, dict) or set(outputs) - {"final"}:
-        raise ScenarioError("[sweep.outputs] takes final = [\"component.variable\", ...] only", scenario.path)
+        raise ScenarioError("[sweep.outputs] takes final = [\"component.variable\", ...] only",
+                            *_at(scenario, "sweep.outputs"))
     finals = outputs.get("final", ["{}.{}".format(*scenario.record[0])])
     if not isinstance(finals, list) or not finals or not all(isinstance(f, str) for f in finals):
         raise ScenarioError(f"[sweep.outputs] final = {finals!r} must be a non-empty list of \"component.variable\"",
-                            scenario.path)
+                            *_at(scenario, "sweep.outputs", "final"))
     return list(finals)
 
 
 def check_sweep(scenario, keys, finals, overrides) -> None:
     """Everything a sweep names exists, before any point runs."""
     for f in finals:
-        _check_target(scenario, f, "[sweep.outputs] final", causalities=("output", "input"))
+        _check_target(scenario, f, "[sweep.outputs] final", causalities=("output", "input"),
+                      at=("sweep.outputs", "final"))
     targets = {t.strip() for k in keys for t in k.split(",")}
     clash = sorted(targets & set(overrides or {}))
     if clash:
@@ -151,25 +170,27 @@ def check_sweep(scenario, keys, finals, overrides) -> None:
 
     outputs = scenario.sweep.get("outputs", {})
     if not isinstance(outputs, dict) or set(outputs) - {"final"}:
-        raise ScenarioError("[sweep.outputs] takes final = [\"component.variable\", ...] only", scenario.path)
+        raise ScenarioError("[sweep.outputs] takes final = [\"component.variable\", ...] only",
+                            *_at(scenario, "sweep.outputs"))
     plot = scenario.sweep.get("plot", {})
     if not isinstance(plot, dict):
-        raise ScenarioError("[sweep.plot] must be a table", scenario.path)
+        raise ScenarioError("[sweep.plot] must be a table", *_at(scenario, "sweep", "plot"))
     for key in plot:
         if key not in SWEEP_PLOT_KEYS:
-            raise ScenarioError(f"unknown key sweep.plot.{key}{_close(key, SWEEP_PLOT_KEYS)}", scenario.path)
+            raise ScenarioError(f"unknown key sweep.plot.{key}{_close(key, SWEEP_PLOT_KEYS)}",
+                                *_at(scenario, "sweep.plot", key))
     if "kind" in plot and plot["kind"] not in SWEEP_PLOT_KINDS:
         raise ScenarioError(f"[sweep.plot] kind = {plot['kind']!r} is not one of {', '.join(SWEEP_PLOT_KINDS)}"
-                            f"{_close(str(plot['kind']), SWEEP_PLOT_KINDS)}", scenario.path)
+                            f"{_close(str(plot['kind']), SWEEP_PLOT_KINDS)}", *_at(scenario, "sweep.plot", "kind"))
     if plot and "z" not in plot:
-        raise ScenarioError("[sweep.plot] needs z = one of [sweep.outputs] final", scenario.path)
+        raise ScenarioError("[sweep.plot] needs z = one of [sweep.outputs] final", *_at(scenario, "sweep.plot"))
     for axis in ("x", "y", "group"):
         if axis in plot and plot[axis] not in keys:
             raise ScenarioError(f"[sweep.plot] {axis} = {plot[axis]!r} is not a swept parameter"
-                                f"{_close(plot[axis], keys)}", scenario.path)
+                                f"{_close(plot[axis], keys)}", *_at(scenario, "sweep.plot", axis))
     if "z" in plot and plot["z"] not in finals:
         raise ScenarioError(f"[sweep.plot] z = {plot['z']!r} is not one of [sweep.outputs] final ({', '.join(finals)})",
-                            scenario.path)
+                            *_at(scenario, "sweep.plot", "z"))
 
 
 def _fmu_ids(scenario) -> Dict[str, str]:
@@ -280,22 +301,24 @@ def identity_difference(old: Optional[dict], new: dict) -> str:
     return "; ".join(out)
 
 
-def _sample(kind, keys, params, sw, path):
+def _sample(kind, keys, params, sw, scenario):
     """``random``: uniform samples; ``lhs``: Latin hypercube (one sample per stratum and axis)."""
     n = sw.get("samples", 0)
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 10 ** 7:
-        raise ScenarioError(f"[sweep] kind = {kind!r} needs samples = N (a whole number >= 1), got {n!r}", path)
+        raise ScenarioError(f"[sweep] kind = {kind!r} needs samples = N (a whole number >= 1), got {n!r}",
+                            *_at(scenario, "sweep", "samples" if "samples" in sw else "kind"))
     seed = sw.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError(f"[sweep] seed = {seed!r} must be a whole number >= 0", path)
+        raise ScenarioError(f"[sweep] seed = {seed!r} must be a whole number >= 0", *_at(scenario, "sweep", "seed"))
     bounds = []
     for k in keys:
         spec = params[k]
         if not (isinstance(spec, dict) and {"min", "max"} <= set(spec)):
-            raise ScenarioError(f"[sweep.parameters] {k!r}: kind = {kind!r} needs {{ min, max }}", path)
+            raise ScenarioError(f"[sweep.parameters] {k!r}: kind = {kind!r} needs {{ min, max }}",
+                                *_at(scenario, "sweep.parameters", k))
         if not (_number(spec["min"]) and _number(spec["max"]) and spec["min"] <= spec["max"]):
             raise ScenarioError(f"[sweep.parameters] {k!r}: min = {spec['min']!r}, max = {spec['max']!r} must be "
-                                f"finite numbers with min <= max", path)
+                                f"finite numbers with min <= max", *_at(scenario, "sweep.parameters", k))
         bounds.append((float(spec["min"]), float(spec["max"])))
     rng = np.random.default_rng(seed)
     if kind == "random":
@@ -372,6 +395,7 @@ def engine_of(source, overrides=None, fmu_dir=None, batch: Optional[bool] = None
     """(batch engine?, reason it is not) for a sweep, as ``run_sweep`` decides it."""
     scenario = load_scenario(source, overrides, fmu_dir)
     keys, _ = points_of(scenario)
+    check_sweep(scenario, keys, _finals(scenario), overrides)  # a mistake is one line, before any engine's
     reason = batch_reason(scenario, keys, None if batch else scheduler)
     return (not reason if batch is None else bool(batch) and not reason), reason
 

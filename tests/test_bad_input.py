@@ -237,6 +237,44 @@ def test_sweep_negative_num(env_fmus, tmp_path, capsys):
     assert rc == 2 and "num = -3" in err and "Traceback" not in err, err
 
 
+SWEEP = """
+[sweep]
+kind = "grid"
+[sweep.parameters]
+"controller.ff_amplitude" = [1.0, 2.0]
+"worm_dynamics.k,worm_dynamics.c" = [100.0, 200.0]
+[sweep.outputs]
+final = ["worm_dynamics.x1"]
+[sweep.plot]
+kind = "curve"
+x = "controller.ff_amplitude"
+z = "worm_dynamics.x1"
+"""
+
+
+@pytest.mark.parametrize("old, new, expected", [
+    ('"controller.ff_amplitude" = [1.0, 2.0]', '"controller.phii" = [1.0, 2.0]',
+     "[sweep.parameters] 'controller.phii': component 'controller' has no variable 'phii' (did you mean 'phi'"),
+    ('kind = "grid"', 'kind = "gird"', "[sweep] kind = 'gird' is not grid, list, random or lhs (did you mean 'grid'?)"),
+    ('"worm_dynamics.k,worm_dynamics.c" = [100.0, 200.0]', '"worm_dynamics.k,worm_dynamics.cc" = [100.0, 200.0]',
+     "[sweep.parameters] 'worm_dynamics.k,worm_dynamics.cc': component 'worm_dynamics' has no variable 'cc' "
+     "(did you mean 'c'"),
+    ('"controller.ff_amplitude" = [1.0, 2.0]', '"controller.ff_amplitude" = { start = 1, stop = 2, num = -3 }',
+     "[sweep.parameters] 'controller.ff_amplitude': num = -3"),
+    ('final = ["worm_dynamics.x1"]', 'final = ["worm_dynamics.x11"]', "[sweep.outputs] final: component"),
+    ('x = "controller.ff_amplitude"', 'x = "controller.ff_amp"', "[sweep.plot] x = 'controller.ff_amp' is not a swept"),
+    ('kind = "curve"', 'kind = "curv"', "[sweep.plot] kind = 'curv' is not one of heatmap, curve (did you mean"),
+    ('[sweep.plot]', '[sweep.plot]\ncolour = "red"', "unknown key sweep.plot.colour"),
+])
+def test_sweep_section_errors_name_the_file_line_and_the_close_match(env_fmus, tmp_path, capsys, old, new, expected):
+    text = BASE + SWEEP.replace(old, new, 1)
+    line = text.splitlines().index(new.splitlines()[-1]) + 1
+    rc, _, err = _run_cli(["sweep", str(_scenario(tmp_path, text)), "--out", str(tmp_path / "o"), "--workers", "1"],
+                          capsys)
+    assert rc == 2 and f"s.toml:{line}: {expected}" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "o").exists()
+
+
 def _copy_fmu(src: Path, dst: Path, drop=None, rename=None):
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
         for item in zin.infolist():
