@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 STAMP = VENV / ".worm-cosim-installed"
+COMMANDS = ("paper", "test", "shell")
 
 
 def _say(msg):
@@ -60,17 +61,21 @@ def main(argv):
         print(__doc__)
         return 0
     what, rest = argv[0], argv[1:]
+    if what not in COMMANDS:  # before any .venv is made
+        import difflib
+
+        close = difflib.get_close_matches(what, COMMANDS, n=1, cutoff=0.5)
+        print(f"[run.py] unknown command {what!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
+              + f"; the commands are {', '.join(COMMANDS)} (python3 run.py --help)", file=sys.stderr)
+        return 2
     ensure_venv()
     env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}")
     if what == "paper":
         cmd = [str(BIN / "worm-cosim"), "paper", "--out", "results/paper"] + rest
     elif what == "test":
         cmd = [str(BIN / "python"), "-m", "pytest"] + (rest or ["-q"])
-    elif what == "shell":
+    else:  # shell
         cmd = rest or [str(BIN / "python")]
-    else:
-        print(__doc__)
-        return 2
     _say(" ".join(cmd))
     return subprocess.call(cmd, cwd=ROOT, env=env)
 

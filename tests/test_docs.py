@@ -5,6 +5,8 @@ import re
 import subprocess
 import sys
 
+import pytest
+
 from orchestrator.cli import make_parser
 from orchestrator.docs import update_readmes
 from tests.conftest import ROOT
@@ -72,3 +74,11 @@ def test_readme_has_the_paper_table_markers_once():
     text = (ROOT / "README.md").read_text()
     assert text.count(docs.PAPER_BEGIN) == 1 and text.count(docs.PAPER_END) == 1
     assert docs.readme_paper_table(text).startswith("| claim | paper | this project | note |\n|---|")
+
+
+@pytest.mark.parametrize("word,hint", [("bogus", ""), ("tset", " (did you mean 'test'?)")])
+def test_run_py_names_an_unknown_command_and_lists_the_commands(word, hint):
+    r = subprocess.run([sys.executable, str(ROOT / "run.py"), word], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and r.stdout == "", (r.stdout, r.stderr)
+    assert r.stderr == (f"[run.py] unknown command {word!r}{hint}; the commands are paper, test, shell "
+                        f"(python3 run.py --help)\n"), r.stderr
