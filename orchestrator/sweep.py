@@ -41,107 +41,126 @@ from .recorder import write_atomic, write_summary
 from .scenario import load_scenario
 
 
+def _at(scenario, table: str, key=None):
+    """(path, line) of ``[table] key`` in the scenario's file, for an error (line None if not found there,
+    e.g. a [sweep] inherited through ``extends``)."""
+    path = scenario.path
+    if path is None:
+        return None, None
+    from .scenario import _Lines
+
+    try:
+        lines = _Lines(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError):
+        return path, None
+    return path, lines.find(table, key) or (lines.find(table) if key is not None else None)
+
+
 def _number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
-def _values(key, spec, path):
+def _values(key, spec, scenario):
     if isinstance(spec, list):
         if not spec:
-            raise ScenarioError(f"[sweep.parameters] {key!r} = []: give at least one value", path)
+            raise ScenarioError(f"[sweep.parameters] {key!r} = []: give at least one value", *_at(scenario, "sweep.parameters", key))
         return spec
     if isinstance(spec, dict) and {"start", "stop", "num"} <= set(spec):
         extra = set(spec) - {"start", "stop", "num"}
         if extra:
             raise ScenarioError(f"[sweep.parameters] {key!r}: unknown key {sorted(extra)[0]!r} (give start, stop, num)",
-                                path)
+                                *_at(scenario, "sweep.parameters", key))
         if not (_number(spec["start"]) and _number(spec["stop"])):
             raise ScenarioError(f"[sweep.parameters] {key!r}: start = {spec['start']!r}, stop = {spec['stop']!r} "
-                                f"must be finite numbers", path)
+                                f"must be finite numbers", *_at(scenario, "sweep.parameters", key))
         num = spec["num"]
         if isinstance(num, bool) or not isinstance(num, int) or not 1 <= num <= 10 ** 7:
             raise ScenarioError(f"[sweep.parameters] {key!r}: num = {num!r} must be a whole number of points "
-                                f">= 1", path)
+                                f">= 1", *_at(scenario, "sweep.parameters", key))
         return [float(v) for v in np.linspace(float(spec["start"]), float(spec["stop"]), num)]
-    raise ScenarioError(f"[sweep.parameters] {key!r}: give a list or {{ start, stop, num }}", path)
+    raise ScenarioError(f"[sweep.parameters] {key!r}: give a list or {{ start, stop, num }}", *_at(scenario, "sweep.parameters", key))
 
 
 def points_of(scenario) -> Tuple[List[str], List[Dict[str, object]]]:
     """The sweep's parameter keys and its points (each a dict key -> value)."""
+    from .scenario import _close
+
     sw = scenario.sweep
-    path = scenario.path
     for key in sw:
         if key not in SWEEP_KEYS:
-            from .scenario import _close
-
-            raise ScenarioError(f"unknown key sweep.{key}{_close(key, SWEEP_KEYS)}", path)
+            raise ScenarioError(f"unknown key sweep.{key}{_close(key, SWEEP_KEYS)}", *_at(scenario, "sweep", key))
     params = sw.get("parameters", {})
     if not isinstance(params, dict) or not params:
-        raise ScenarioError("the scenario has no [sweep.parameters]", path)
+        raise ScenarioError("the scenario has no [sweep.parameters]", *_at(scenario, "sweep"))
     keys = list(params)
+    kind = sw.get("kind", "grid")
+    if kind not in SWEEP_KINDS:
+        raise ScenarioError(f"[sweep] kind = {kind!r} is not {', '.join(SWEEP_KINDS[:-1])} or {SWEEP_KINDS[-1]}"
+                            f"{_close(str(kind), SWEEP_KINDS)}", *_at(scenario, "sweep", "kind"))
     for key in keys:
         for target in key.split(","):
-            _check_target(scenario, target.strip(), f"[sweep.parameters] {key!r}")
-    kind = sw.get("kind", "grid")
+            _check_target(scenario, target.strip(), f"[sweep.parameters] {key!r}", at=("sweep.parameters", key))
     if kind in ("random", "lhs"):
-        return keys, _sample(kind, keys, params, sw, path)
-    values = [_values(k, params[k], path) for k in keys]
+        return keys, _sample(kind, keys, params, sw, scenario)
+    values = [_values(k, params[k], scenario) for k in keys]
     if kind == "grid":
         combos = itertools.product(*values)
-    elif kind == "list":
-        if len({len(v) for v in values}) != 1:
-            raise ScenarioError("[sweep] kind = \"list\" needs lists of equal length", path)
-        combos = zip(*values)
     else:
-        raise ScenarioError(f"[sweep] kind = {kind!r} is not grid, list, random or lhs", path)
+        if len({len(v) for v in values}) != 1:
+            raise ScenarioError("[sweep] kind = \"list\" needs lists of equal length", *_at(scenario, "sweep", "kind"))
+        combos = zip(*values)
     return keys, [dict(zip(keys, c)) for c in combos]
 
 
 SWEEP_KEYS = ("kind", "parameters", "outputs", "plot", "samples", "seed")
+SWEEP_KINDS = ("grid", "list", "random", "lhs")
 SWEEP_PLOT_KEYS = ("kind", "x", "y", "z", "group", "title", "labels", "group_labels", "file", "x_scale", "z_scale")
 SWEEP_PLOT_KINDS = ("heatmap", "curve")
 _SIM_KEYS = ("stop_time", "step_size", "start_time", "algorithm")
 
 
-def _check_target(scenario, target: str, where: str, causalities=("parameter", "input")) -> None:
-    """A swept parameter or a recorded output must exist: say which, and the closest names."""
+def _check_target(scenario, target: str, where: str, causalities=("parameter", "input"), at=None) -> None:
+    """A swept parameter or a recorded output must exist: say which, and the closest names.
+    ``at``: (table, key) of the name in the scenario file, for the line."""
     from .scenario import _close
 
-    path = scenario.path
+    path = _at(scenario, *at) if at is not None else (scenario.path, None)
     if "." not in target:
-        raise ScenarioError(f"{where}: {target!r} must be \"component.variable\"", path)
+        raise ScenarioError(f"{where}: {target!r} must be \"component.variable\"", *path)
     comp, var = target.split(".", 1)
     if comp == "simulation" and "parameter" in causalities:
         if var not in _SIM_KEYS:
-            raise ScenarioError(f"{where}: simulation.{var} cannot be swept{_close(var, _SIM_KEYS)}", path)
+            raise ScenarioError(f"{where}: simulation.{var} cannot be swept{_close(var, _SIM_KEYS)}", *path)
         return
     if comp not in scenario.components:
-        raise ScenarioError(f"{where}: no component {comp!r}{_close(comp, scenario.components)}", path)
+        raise ScenarioError(f"{where}: no component {comp!r}{_close(comp, scenario.components)}", *path)
     info = scenario.components[comp].info
     v = info.variables.get(var)
     if v is None:
         raise ScenarioError(f"{where}: component {comp!r} has no variable {var!r}{_close(var, info.variables)}",
-                            path)
+                            *path)
     if v.causality not in causalities:
         raise ScenarioError(f"{where}: {target} is {'an' if v.causality[0] in 'aeiou' else 'a'} {v.causality}; "
-                            f"expected {' or '.join(causalities)}", path)
+                            f"expected {' or '.join(causalities)}", *path)
 
 
 def _finals(scenario) -> List[str]:
     outputs = scenario.sweep.get("outputs", {})
     if not isinstance(outputs, dict) or set(outputs) - {"final"}:
-        raise ScenarioError("[sweep.outputs] takes final = [\"component.variable\", ...] only", scenario.path)
+        raise ScenarioError("[sweep.outputs] takes final = [\"component.variable\", ...] only",
+                            *_at(scenario, "sweep.outputs"))
     finals = outputs.get("final", ["{}.{}".format(*scenario.record[0])])
     if not isinstance(finals, list) or not finals or not all(isinstance(f, str) for f in finals):
         raise ScenarioError(f"[sweep.outputs] final = {finals!r} must be a non-empty list of \"component.variable\"",
-                            scenario.path)
+                            *_at(scenario, "sweep.outputs", "final"))
     return list(finals)
 
 
 def check_sweep(scenario, keys, finals, overrides) -> None:
     """Everything a sweep names exists, before any point runs."""
     for f in finals:
-        _check_target(scenario, f, "[sweep.outputs] final", causalities=("output", "input"))
+        _check_target(scenario, f, "[sweep.outputs] final", causalities=("output", "input"),
+                      at=("sweep.outputs", "final"))
     targets = {t.strip() for k in keys for t in k.split(",")}
     clash = sorted(targets & set(overrides or {}))
     if clash:
@@ -151,34 +170,34 @@ def check_sweep(scenario, keys, finals, overrides) -> None:
 
     outputs = scenario.sweep.get("outputs", {})
     if not isinstance(outputs, dict) or set(outputs) - {"final"}:
-        raise ScenarioError("[sweep.outputs] takes final = [\"component.variable\", ...] only", scenario.path)
+        raise ScenarioError("[sweep.outputs] takes final = [\"component.variable\", ...] only",
+                            *_at(scenario, "sweep.outputs"))
     plot = scenario.sweep.get("plot", {})
     if not isinstance(plot, dict):
-        raise ScenarioError("[sweep.plot] must be a table", scenario.path)
+        raise ScenarioError("[sweep.plot] must be a table", *_at(scenario, "sweep", "plot"))
     for key in plot:
         if key not in SWEEP_PLOT_KEYS:
-            raise ScenarioError(f"unknown key sweep.plot.{key}{_close(key, SWEEP_PLOT_KEYS)}", scenario.path)
+            raise ScenarioError(f"unknown key sweep.plot.{key}{_close(key, SWEEP_PLOT_KEYS)}",
+                                *_at(scenario, "sweep.plot", key))
     if "kind" in plot and plot["kind"] not in SWEEP_PLOT_KINDS:
         raise ScenarioError(f"[sweep.plot] kind = {plot['kind']!r} is not one of {', '.join(SWEEP_PLOT_KINDS)}"
-                            f"{_close(str(plot['kind']), SWEEP_PLOT_KINDS)}", scenario.path)
+                            f"{_close(str(plot['kind']), SWEEP_PLOT_KINDS)}", *_at(scenario, "sweep.plot", "kind"))
     if plot and "z" not in plot:
-        raise ScenarioError("[sweep.plot] needs z = one of [sweep.outputs] final", scenario.path)
+        raise ScenarioError("[sweep.plot] needs z = one of [sweep.outputs] final", *_at(scenario, "sweep.plot"))
     for axis in ("x", "y", "group"):
         if axis in plot and plot[axis] not in keys:
             raise ScenarioError(f"[sweep.plot] {axis} = {plot[axis]!r} is not a swept parameter"
-                                f"{_close(plot[axis], keys)}", scenario.path)
+                                f"{_close(plot[axis], keys)}", *_at(scenario, "sweep.plot", axis))
     if "z" in plot and plot["z"] not in finals:
         raise ScenarioError(f"[sweep.plot] z = {plot['z']!r} is not one of [sweep.outputs] final ({', '.join(finals)})",
-                            scenario.path)
+                            *_at(scenario, "sweep.plot", "z"))
 
 
-def fingerprint(scenario, keys, points, finals) -> str:
-    """What the results of a sweep depend on: the scenario (overrides applied), the points, the FMUs' code."""
+def _fmu_ids(scenario) -> Dict[str, str]:
+    """Each component's FMU code: the hash pythonfmu names, else the file's own."""
     import hashlib
-    import json
     import zipfile
 
-    raw = {k: v for k, v in scenario.raw.items() if k != "sweep"}
     fmus = {}
     for name, spec in scenario.components.items():
         try:
@@ -186,27 +205,120 @@ def fingerprint(scenario, keys, points, finals) -> str:
                 fmus[name] = z.read("resources/slavemodule.txt").decode().strip()  # names the code's hash
         except (KeyError, OSError, zipfile.BadZipFile):
             fmus[name] = hashlib.sha256(Path(spec.fmu).read_bytes()).hexdigest()
+    return fmus
+
+
+def _hash(raw, keys, points, finals, fmus) -> str:
+    import hashlib
+    import json
+
     blob = json.dumps({"scenario": raw, "keys": keys, "points": points, "finals": finals, "fmus": fmus},
                       sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def _sample(kind, keys, params, sw, path):
+def fingerprint(scenario, keys, points, finals) -> str:
+    """What the results of a sweep depend on: the scenario (overrides applied), the points, the FMUs' code."""
+    raw = {k: v for k, v in scenario.raw.items() if k != "sweep"}
+    return _hash(raw, keys, points, finals, _fmu_ids(scenario))
+
+
+# Settings that choose how the same model code runs, not what it computes (the in-process classes,
+# the binaries and the batch engine give the same bits: tests/test_pure_vs_binary.py, test_batch*.py)
+_NOT_IDENTITY = ("simulation.execution",)
+
+
+def _flat(tree, prefix="") -> Dict[str, object]:
+    """Nested tables as {"a.b.c": value} (arrays are values)."""
+    out = {}
+    for k, v in tree.items():
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def sweep_identity(scenario, keys, points, finals, overrides) -> Tuple[str, dict]:
+    """(fingerprint, parts) of a sweep: what its results depend on, without the execution mode.
+
+    The parts (kept in sweep.json) let a refused rerun say what differs."""
+    import copy
+
+    raw = copy.deepcopy({k: v for k, v in scenario.raw.items() if k != "sweep"})
+    sim = raw.get("simulation")
+    if isinstance(sim, dict):
+        sim.pop("execution", None)
+    fmus = _fmu_ids(scenario)
+    given = {k: v for k, v in (overrides or {}).items() if k not in _NOT_IDENTITY}
+    parts = {"scenario": _flat(raw),  # overrides applied
+             "overrides": given, "keys": list(keys), "points": _hash({}, [], points, [], {}),
+             "n_points": len(points), "finals": list(finals), "fmus": fmus}
+    import json
+
+    parts = json.loads(json.dumps(parts, default=str))
+    return _hash(raw, keys, points, finals, fmus), parts
+
+
+def _show(v) -> str:
+    return "(not set)" if v is _MISSING else repr(v)
+
+
+_MISSING = object()
+
+
+def _changes(old: dict, new: dict, limit: int = 3) -> str:
+    names = sorted(set(old) | set(new), key=str)
+    diff = [f"{n} {_show(old.get(n, _MISSING))} then, {_show(new.get(n, _MISSING))} now" for n in names
+            if old.get(n, _MISSING) != new.get(n, _MISSING)]
+    return "; ".join(diff[:limit]) + (f"; and {len(diff) - limit} more" if len(diff) > limit else "")
+
+
+def identity_difference(old: Optional[dict], new: dict) -> str:
+    """What differs between the parts of two sweeps, for people ('' if that cannot be told)."""
+    if not isinstance(old, dict):
+        return ""
+    out = []
+    if old.get("overrides") != new["overrides"]:
+        out.append("the overrides differ: " + _changes(old.get("overrides") or {}, new["overrides"]))
+    # the scenario file's own part: what no --set of either run covers
+    cli = {k if k.startswith("simulation.") else "components.{}.parameters.{}".format(*k.split(".", 1))
+           for k in set(old.get("overrides") or {}) | set(new["overrides"]) if "." in k}
+    of, nf = ({k: v for k, v in (d or {}).items() if k not in cli} for d in (old.get("scenario"), new["scenario"]))
+    if of != nf:
+        out.append("the scenario differs: " + _changes(of, nf))
+    if old.get("keys") != new["keys"]:
+        out.append(f"the swept parameters differ: {', '.join(old.get('keys') or [])} then, "
+                   f"{', '.join(new['keys'])} now")
+    elif old.get("points") != new["points"]:
+        out.append(f"the points differ ({old.get('n_points')} then, {new['n_points']} now)")
+    if old.get("finals") != new["finals"]:
+        out.append(f"the outputs differ: {', '.join(old.get('finals') or [])} then, {', '.join(new['finals'])} now")
+    if old.get("fmus") != new["fmus"]:
+        of, nf = old.get("fmus") or {}, new["fmus"]
+        which = sorted(n for n in set(of) | set(nf) if of.get(n) != nf.get(n))
+        out.append(f"the FMUs differ: {', '.join(which)} (other model code)")
+    return "; ".join(out)
+
+
+def _sample(kind, keys, params, sw, scenario):
     """``random``: uniform samples; ``lhs``: Latin hypercube (one sample per stratum and axis)."""
     n = sw.get("samples", 0)
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 10 ** 7:
-        raise ScenarioError(f"[sweep] kind = {kind!r} needs samples = N (a whole number >= 1), got {n!r}", path)
+        raise ScenarioError(f"[sweep] kind = {kind!r} needs samples = N (a whole number >= 1), got {n!r}",
+                            *_at(scenario, "sweep", "samples" if "samples" in sw else "kind"))
     seed = sw.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError(f"[sweep] seed = {seed!r} must be a whole number >= 0", path)
+        raise ScenarioError(f"[sweep] seed = {seed!r} must be a whole number >= 0", *_at(scenario, "sweep", "seed"))
     bounds = []
     for k in keys:
         spec = params[k]
         if not (isinstance(spec, dict) and {"min", "max"} <= set(spec)):
-            raise ScenarioError(f"[sweep.parameters] {k!r}: kind = {kind!r} needs {{ min, max }}", path)
+            raise ScenarioError(f"[sweep.parameters] {k!r}: kind = {kind!r} needs {{ min, max }}",
+                                *_at(scenario, "sweep.parameters", k))
         if not (_number(spec["min"]) and _number(spec["max"]) and spec["min"] <= spec["max"]):
             raise ScenarioError(f"[sweep.parameters] {k!r}: min = {spec['min']!r}, max = {spec['max']!r} must be "
-                                f"finite numbers with min <= max", path)
+                                f"finite numbers with min <= max", *_at(scenario, "sweep.parameters", k))
         bounds.append((float(spec["min"]), float(spec["max"])))
     rng = np.random.default_rng(seed)
     if kind == "random":
@@ -283,6 +395,7 @@ def engine_of(source, overrides=None, fmu_dir=None, batch: Optional[bool] = None
     """(batch engine?, reason it is not) for a sweep, as ``run_sweep`` decides it."""
     scenario = load_scenario(source, overrides, fmu_dir)
     keys, _ = points_of(scenario)
+    check_sweep(scenario, keys, _finals(scenario), overrides)  # a mistake is one line, before any engine's
     reason = batch_reason(scenario, keys, None if batch else scheduler)
     return (not reason if batch is None else bool(batch) and not reason), reason
 
@@ -300,7 +413,8 @@ def run_sweep(source, out_dir, workers: Optional[int] = None, overrides=None, fm
     """Run every point not yet in ``out_dir/sweep.csv``; returns the table's path.
 
     Finished points are reused only when the folder holds the same sweep (same scenario and
-    overrides, same points and outputs, same FMU code); otherwise this raises, or with
+    overrides, same points and outputs, same FMU code; the execution mode, binary or in-process,
+    gives the same bits and does not count); otherwise this raises saying what differs, or with
     ``restart=True`` discards the old table.  ``batch=True`` steps the points together in numpy
     arrays (``orchestrator/batch.py``: Section III with the paper friction law, and the closed loop;
     the same model code, bit-identical results), split across ``workers``
@@ -317,18 +431,26 @@ def run_sweep(source, out_dir, workers: Optional[int] = None, overrides=None, fm
     out.mkdir(parents=True, exist_ok=True)
     table = out / "sweep.csv"
     meta = out / "sweep.json"
-    fp = fingerprint(scenario, keys, points, finals)
+    fp, parts = sweep_identity(scenario, keys, points, finals, overrides)
     if table.exists():
         import json
 
-        old = json.loads(meta.read_text()).get("fingerprint") if meta.exists() else None
-        if old != fp:
+        try:
+            old_meta = json.loads(meta.read_text()) if meta.exists() else {}
+        except ValueError:
+            old_meta = {}
+        old = old_meta.get("fingerprint") if isinstance(old_meta, dict) else None
+        # a table written before the execution mode left the identity: its fingerprint has it
+        if old != fp and old != fingerprint(scenario, keys, points, finals):
             if not restart:
+                why = identity_difference(old_meta.get("identity") if isinstance(old_meta, dict) else None, parts)
                 raise ScenarioError(
-                    f"{table} holds the points of a different sweep (the scenario, the overrides, the points "
-                    f"or the FMUs changed); use another --out, or --restart to discard them")
+                    f"{table} holds the points of a different sweep ("
+                    + (why or "the scenario, the overrides, the points or the FMUs changed")
+                    + "); use another --out, or --restart to discard them")
             table.unlink()
-    write_summary(meta, {"fingerprint": fp, "scenario": str(scenario.path), "overrides": dict(overrides or {})})
+    write_summary(meta, {"fingerprint": fp, "scenario": str(scenario.path), "overrides": dict(overrides or {}),
+                         "identity": parts})
     done = _done(table)
     todo = [(i, p) for i, p in enumerate(points) if i not in done]
     header = ["point"] + keys + finals + ["status", "error", "seconds"]
@@ -388,8 +510,8 @@ def _run_points(scenario, out, table, keys, points, finals, done, todo, workers,
             n = 0
             pool = None
             try:
-                if len(cjobs) == 1:
-                    results = iter([_run_chunk(cjobs[0])])
+                if len(cjobs) <= 1:  # one chunk here, or none (a rerun of a finished sweep)
+                    results = iter([_run_chunk(j) for j in cjobs])
                 else:
                     pool = executor or ProcessPoolExecutor(max_workers=len(cjobs))
                     results = (f.result() for f in as_completed([pool.submit(_run_chunk, j) for j in cjobs]))

@@ -150,3 +150,90 @@ def test_sweep_outputs_plot_keys_and_overrides_are_checked(fmu_dir, tmp_path):
     bad = small(tmp_path, extra='[sweep.plot]\nx = "controller.phy"\n')
     with pytest.raises(ScenarioError, match="x = 'controller.phy' is not a swept parameter"):
         run_sweep(bad, tmp_path / "c", fmu_dir=fmu_dir)
+
+
+@pytest.mark.parametrize("batch", [None, False], ids=["batch engine", "FMUs"])
+def test_rerunning_a_finished_sweep_reuses_every_point(fmu_dir, tmp_path, batch):
+    """A full rerun into the same --out computes nothing (no pool of zero workers): 0 computed, N reused."""
+    sc = small(tmp_path, stop=0.5, num=2)
+    out = tmp_path / "out"
+    first = table(run_sweep(sc, out, workers=2, fmu_dir=fmu_dir, batch=batch))
+    assert json.loads((out / "summary.json").read_text())["engine"] == ("batch" if batch is None else "fmu")
+    again = table(run_sweep(sc, out, workers=2, fmu_dir=fmu_dir, batch=batch))
+    s = json.loads((out / "summary.json").read_text())
+    assert (s["computed"], s["reused"], s["failed"]) == (0, 4, 0)
+    assert again == first
+
+
+def test_rerunning_a_finished_closed_loop_batch_sweep_on_the_command_line(fmu_dir, tmp_path):
+    from tests.test_batch_closed_loop import _closed_loop_sweep
+
+    sc = _closed_loop_sweep(tmp_path, stop_time=0.2)
+    cmd = [sys.executable, "-m", "orchestrator.cli", "sweep", str(sc), "--out", str(tmp_path / "out"),
+           "--workers", "2", "--in-process", "--fmu-dir", str(fmu_dir)]
+    for computed, reused in ((4, 0), (0, 4)):
+        r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        assert f"{computed} points computed, {reused} reused, 0 failed" in r.stdout and "batch engine" in r.stdout
+
+
+def _fmus_with_other_code(fmu_dir, tmp_path, name):
+    """A copy of the FMUs where ``name`` claims other model code (its resources/slavemodule.txt)."""
+    import shutil
+    import zipfile
+
+    out = tmp_path / "other_fmus"
+    shutil.copytree(fmu_dir, out)
+    src, dst = fmu_dir / f"{name}.fmu", out / f"{name}.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            if item.filename == "resources/slavemodule.txt":
+                data = data + b"-edited"
+            zout.writestr(item, data)
+    return out
+
+
+def test_the_execution_mode_is_not_part_of_a_sweeps_identity_and_a_refusal_says_what_differs(fmu_dir, tmp_path):
+    from orchestrator import ScenarioError
+
+    sc = small(tmp_path, stop=0.5, num=2)
+    out = tmp_path / "out"
+    for batch in (None, False):  # the batch engine and the FMU path, with and without the in-process classes
+        for ov in ({"simulation.execution": "in-process"}, {}):
+            run_sweep(sc, out, workers=1, fmu_dir=fmu_dir, overrides=ov, batch=batch)
+            s = json.loads((out / "summary.json").read_text())
+            assert s["reused"] + s["computed"] == 4 and s["failed"] == 0
+    assert s["reused"] == 4
+    with pytest.raises(ScenarioError, match=r"different sweep \(the overrides differ: worm_dynamics\.k \(not set\) "
+                                            r"then, 100\.0 now\)"):
+        run_sweep(sc, out, workers=1, fmu_dir=fmu_dir, overrides={"worm_dynamics.k": 100.0})
+    sc.write_text(sc.read_text().replace("stop_time = 0.5", "stop_time = 0.25"))
+    with pytest.raises(ScenarioError, match=r"the scenario differs: simulation\.stop_time 0\.5 then, 0\.25 now\)"):
+        run_sweep(sc, out, workers=1, fmu_dir=fmu_dir)
+    sc.write_text(sc.read_text().replace("stop_time = 0.25", "stop_time = 0.5").replace("num = 2", "num = 3"))
+    with pytest.raises(ScenarioError, match=r"the points differ \(4 then, 6 now\)"):
+        run_sweep(sc, out, workers=1, fmu_dir=fmu_dir)
+    sc.write_text(sc.read_text().replace("num = 3", "num = 2"))
+    with pytest.raises(ScenarioError, match=r"the FMUs differ: controller \(other model code\)\)"):
+        run_sweep(sc, out, workers=1, fmu_dir=_fmus_with_other_code(fmu_dir, tmp_path, "controller"))
+    run_sweep(sc, out, workers=1, fmu_dir=fmu_dir)
+    assert json.loads((out / "summary.json").read_text())["reused"] == 4
+
+
+@pytest.mark.parametrize("flags,line", [
+    ([], "sweep: batch engine (points stepped together: numpy arrays, bit-identical to the FMUs; --no-batch runs "
+         "the FMUs)"),
+    (["--batch"], "sweep: batch engine, as --batch asks (points stepped together: numpy arrays, bit-identical"),
+    (["--no-batch"], "sweep: FMUs (--no-batch)"),
+    (["--no-batch", "--in-process"], "sweep: FMUs (--no-batch; --in-process: their Python classes)"),
+])
+def test_stderr_says_which_engine_runs_whatever_the_flags(fmu_dir, tmp_path, capsys, flags, line):
+    from orchestrator.cli import main
+
+    sc = small(tmp_path, stop=0.1, num=1)
+    assert main(["sweep", str(sc), "--out", str(tmp_path / "out"), "--workers", "1", "--fmu-dir", str(fmu_dir)]
+                + flags) == 0
+    err = capsys.readouterr().err
+    assert line in err, err
+    assert err.count("sweep: batch engine") + err.count("sweep: FMUs") == 1, err
