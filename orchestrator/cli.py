@@ -551,7 +551,12 @@ def make_parser():
     x.add_argument("--fmu-dir", **fmu_dir)
     x.set_defaults(func=cmd_export_fmu)
 
-    d = sub.add_parser("docs", help="regenerate the variable tables in the FMU READMEs",
+    d = sub.add_parser("docs", help="regenerate the variable tables in the FMU READMEs and README's paper table "
+                                    "(from results/paper/report.md or $WORM_PAPER_REPORT, of a full `worm-cosim paper`)",
+                       description="Regenerate the variable tables in fmus/*/README.md from the code, and README.md's "
+                                   "paper table from the report.md of a full `worm-cosim paper` run "
+                                   "($WORM_PAPER_REPORT, else results/paper/report.md if present; a --quick "
+                                   "report is refused).",
                        epilog="example: worm-cosim docs --check")
     d.add_argument("--check", action="store_true", help="only report, exit 1 if out of date")
     d.set_defaults(func=cmd_docs)

@@ -60,10 +60,31 @@ def test_docs_refuses_a_quick_report_and_a_readme_without_markers(tmp_path):
 
     from orchestrator import docs
 
-    with pytest.raises(ValueError, match="--quick"):
+    from orchestrator.errors import CosimError
+
+    with pytest.raises(CosimError, match="--quick"):
         docs.report_table("Generated. **Quick run: ...**\n\n| a | b |\n|---|---|\n| 1 | 2 |\n")
-    with pytest.raises(ValueError, match="markers"):
+    with pytest.raises(CosimError, match="markers"):
         docs.readme_paper_table("no markers here", "README.md")
+
+
+def test_docs_check_after_a_quick_paper_run_is_an_error_not_a_bug(tmp_path, monkeypatch, capsys):
+    """`python3 run.py paper --quick` then `worm-cosim docs --check`: exit 2, one line saying what to run."""
+    from orchestrator.cli import main
+
+    report = tmp_path / "report.md"
+    report.write_text("Generated. **Quick run: 20 s sweeps**\n\n| a | b |\n|---|---|\n| 1 | 2 |\n")
+    monkeypatch.setenv("WORM_PAPER_REPORT", str(report))
+    assert main(["docs", "--check"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "internal error" not in err and "bug" not in err
+    assert str(report) in err and "python3 run.py paper" in err and "without --quick" in err
+
+
+def test_docs_help_says_it_writes_the_readme_paper_table():
+    sub = next(a for a in make_parser()._actions if a.dest == "command")
+    assert "paper table" in " ".join(sub.choices["docs"].format_help().split())  # `worm-cosim docs --help`
+    assert any("paper table" in (c.help or "") for c in sub._choices_actions if c.dest == "docs")  # `worm-cosim --help`
 
 
 def test_readme_has_the_paper_table_markers_once():
