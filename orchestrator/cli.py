@@ -119,7 +119,8 @@ def cmd_build(args):
     from fmus.common import vector_libm
 
     try:  # the batch engine's exact sin/exp/log/pow loops, so that the first sweep does not compile them
-        print(f"built {vector_libm.build()} (the batch engine's C library loops)")
+        path, compiled = vector_libm.build_status()
+        print(f"{'built' if compiled else 'cached (reused)'} {path} (the batch engine's C library loops)")
     except (RuntimeError, OSError) as exc:
         print(f"note: the batch engine's C library loops were not built ({' '.join(str(exc).split())[:300]}); "
               f"on AVX-512 machines it maps Python's math instead (exact, slower)", file=sys.stderr)

@@ -234,3 +234,22 @@ def test_cache_is_keyed_and_written_atomically_by_concurrent_builders(tmp_path):
     assert sorted(p.name for p in (tmp_path / "c").iterdir()) == [Path(path).name]  # no .tmp left
     lib = ctypes.CDLL(path)
     assert lib.vl_version() == vector_libm._VERSION
+
+
+def test_build_says_whether_it_compiled_or_reused_the_cached_library(tmp_path, monkeypatch, capsys):
+    """`worm-cosim build` prints "built" for the C library loops only when it compiled them."""
+    import fmus.build
+    from orchestrator.cli import main
+
+    monkeypatch.setenv(vector_libm.CACHE_ENV, str(tmp_path / "c"))
+    path, compiled = vector_libm.build_status()
+    assert compiled and path.is_file()
+    assert vector_libm.build_status() == (path, False)
+    assert vector_libm.build() == path
+    monkeypatch.setattr(fmus.build, "build", lambda *a, **k: {})  # the FMUs are not this test's
+    assert main(["build", "--out", str(tmp_path / "fmus")]) == 0
+    out = capsys.readouterr().out
+    assert f"cached (reused) {path}" in out and "built" not in out
+    path.unlink()
+    assert main(["build", "--out", str(tmp_path / "fmus")]) == 0
+    assert f"built {path}" in capsys.readouterr().out

@@ -31,7 +31,7 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
-from typing import Callable, Dict, Optional
+from typing import Callable, Dict, Optional, Tuple
 
 SOURCE = Path(__file__).resolve().parent / "native" / "vector_libm.c"
 #: IEEE semantics: no fast-math, no FMA contraction, no builtin folding of sin/exp/..., no
@@ -73,7 +73,12 @@ def library_path(compiler: str, stem: str = "vector_libm", text: Optional[bytes]
 def build(cc: Optional[str] = None) -> Path:
     """The cached library, compiled first if it is not there yet.  Raises ``RuntimeError`` (no
     compiler, the compile failed: its stderr) or ``OSError`` (the cache folder is not writable)."""
-    return build_source("vector_libm", SOURCE.read_bytes(), cc)
+    return build_status(cc)[0]
+
+
+def build_status(cc: Optional[str] = None) -> Tuple[Path, bool]:
+    """``build``, and whether it compiled the library now (False: the cached one was reused)."""
+    return build_source_status("vector_libm", SOURCE.read_bytes(), cc)
 
 
 def build_source(stem: str, text: bytes, cc: Optional[str] = None) -> Path:
@@ -81,6 +86,11 @@ def build_source(stem: str, text: bytes, cc: Optional[str] = None) -> Path:
     ``library_path(compiler, stem, text)``; compiled first (as ``<stem>.c`` in a temporary folder of
     the cache) if it is not there yet, and renamed into place whole.  Raises ``RuntimeError`` (no
     compiler, the compile failed: its stderr) or ``OSError`` (the cache folder is not writable)."""
+    return build_source_status(stem, text, cc)[0]
+
+
+def build_source_status(stem: str, text: bytes, cc: Optional[str] = None) -> Tuple[Path, bool]:
+    """``build_source``, and whether it compiled now (False: the cached library was reused)."""
     from .native import find_compiler
 
     compiler = find_compiler(cc)
@@ -88,7 +98,7 @@ def build_source(stem: str, text: bytes, cc: Optional[str] = None) -> Path:
         raise RuntimeError(f"no C compiler found ({cc or os.environ.get('CC') or 'cc/gcc'})")
     path = library_path(compiler, stem, text)
     if path.exists():
-        return path
+        return path, False
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
@@ -105,7 +115,7 @@ def build_source(stem: str, text: bytes, cc: Optional[str] = None) -> Path:
         os.replace(Path(tmp) / f"{stem}.so", path)  # atomic: a reader sees no file or a whole one
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return path
+    return path, True
 
 
 def _functions(lib) -> Dict[Callable, Callable]:
