@@ -66,7 +66,7 @@ def _positive_int(text):
 
 
 def _existing_dir(text):
-    """--fmu-dir: a folder that exists (a mistyped one would otherwise be passed over for build/fmus)."""
+    """--fmu-dir: a folder that exists (FMU names are looked up only there; a typo is named at once)."""
     if not os.path.isdir(text):
         raise argparse.ArgumentTypeError(f"{text}: no such folder" if not os.path.exists(text) else
                                          f"{text}: not a folder")
@@ -377,8 +377,8 @@ def make_parser():
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
-    fmu_dir = dict(default=None, type=_existing_dir, help="where FMU names are looked up after the scenario's folder "
-                                      "(default: $WORM_FMU_DIR, else build/fmus)")
+    fmu_dir = dict(default=None, type=_existing_dir, help="where FMU names are looked up after the scenario's folder, "
+                                      "only there (default: $WORM_FMU_DIR, else build/fmus)")
 
     b = sub.add_parser("build", help="build the three FMUs (FMI 2.0 co-simulation; --fmi 3: FMI 3.0)",
                        formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Tuple
 
-from .errors import ScenarioError
+from .errors import CosimError, ScenarioError
 from .modelinfo import ModelInfo, file_key, read_model_info
 from .units import to_si
 
@@ -133,18 +133,35 @@ def _read_toml(path: Path, seen=()) -> Tuple[dict, str]:
     return raw, text
 
 
+FMU_DIR_ENV = "WORM_FMU_DIR"
+
+
 def default_fmu_dir() -> Path:
-    return Path(os.environ.get("WORM_FMU_DIR") or Path("build") / "fmus")
+    """``$WORM_FMU_DIR`` (a folder that must exist), else ``build/fmus`` (of the current folder)."""
+    given = os.environ.get(FMU_DIR_ENV)
+    if given:
+        if not os.path.isdir(given):
+            raise CosimError(f"{FMU_DIR_ENV}={given}: " + ("no such folder" if not os.path.exists(given) else
+                             "not a folder") + f" (where FMU names are looked up); build the FMUs there with "
+                             f"`worm-cosim build --out {given}`, or unset {FMU_DIR_ENV} for build/fmus")
+        return Path(given)
+    return Path("build") / "fmus"
 
 
 def fmu_dirs(fmu_dir=None) -> List[Path]:
     """Where FMU names are looked up after the scenario's own folder: ``fmu_dir`` (``--fmu-dir``) if
-    given, else ``$WORM_FMU_DIR``; then ``build/fmus``."""
-    first = Path(fmu_dir) if fmu_dir else default_fmu_dir()
-    dirs = [first]
-    if Path("build") / "fmus" not in dirs:
-        dirs.append(Path("build") / "fmus")
-    return dirs
+    given, else ``$WORM_FMU_DIR``, else ``build/fmus``: one folder, never a fallback to another (a
+    user who names a folder runs that folder's FMUs or gets an error naming it)."""
+    return [Path(fmu_dir) if fmu_dir else default_fmu_dir()]
+
+
+def _fmu_dir_origin(fmu_dir=None) -> str:
+    """How the FMU folder was chosen, for error messages."""
+    if fmu_dir:
+        return f"--fmu-dir {fmu_dir}"
+    if os.environ.get(FMU_DIR_ENV):
+        return f"{FMU_DIR_ENV}={os.environ[FMU_DIR_ENV]}"
+    return ""
 
 
 MAX_STEPS = 10 ** 9  # about three hours at a few microseconds per step: anything above is a typo
@@ -287,9 +304,10 @@ def _apply_overrides_into(raw: dict, overrides: Mapping[str, object]) -> dict:
     return raw
 
 
-def _resolve_fmu(value, base: Path, dirs: List[Path], path, line, comp) -> Path:
+def _resolve_fmu(value, base: Path, dirs: List[Path], path, line, comp, origin: str = "") -> Path:
     """An FMU by path (relative to the scenario's folder, then to the current folder) or by name
-    (``NAME.fmu`` in the scenario's folder, then in each of ``dirs``)."""
+    (``NAME.fmu`` in the scenario's folder, then in each of ``dirs``).  ``origin``: how ``dirs`` was
+    chosen (``--fmu-dir X``, ``WORM_FMU_DIR=X``; empty for the default build/fmus)."""
     if not isinstance(value, str) or not value.strip():
         raise ScenarioError(f"component {comp!r}: fmu = {value!r} must be a name (\"controller\") or the "
                             f"path of an .fmu file", path, line)
@@ -304,8 +322,15 @@ def _resolve_fmu(value, base: Path, dirs: List[Path], path, line, comp) -> Path:
             return c.resolve()
     segments = re.fullmatch(r"worm_dynamics_n(\d+)", Path(str(value)).stem)
     how = f"`worm-cosim build --segments {segments.group(1)} worm_dynamics`" if segments else "`worm-cosim build`"
+    looked = f"looked for {', '.join(str(c) for c in candidates)}"
+    if origin and p.suffix != ".fmu":
+        folder = origin.split("=", 1)[1] if origin.startswith(FMU_DIR_ENV) else origin.split(" ", 1)[1]
+        raise ScenarioError(
+            f"component {comp!r}: FMU {value!r} not found in the folder given by {origin} ({looked}; names are "
+            f"looked up only there, not in build/fmus); build it there with {how} and --out {folder}, "
+            f"choose another folder, or give the path to an .fmu", path, line)
     raise ScenarioError(
-        f"component {comp!r}: FMU {value!r} not found (looked for {', '.join(str(c) for c in candidates)}); "
+        f"component {comp!r}: FMU {value!r} not found ({looked}); "
         f"build the FMUs with {how}, set WORM_FMU_DIR or --fmu-dir, or give the path to an .fmu",
         path, line)
 
@@ -441,7 +466,8 @@ def load_scenario(source, overrides: Optional[Mapping[str, object]] = None,
             if key not in COMPONENT_KEYS:
                 raise ScenarioError(f"component {name!r}: unknown key {key!r}{_close(key, COMPONENT_KEYS)}",
                                     path, lines.find(table, key))
-        fmu = _resolve_fmu(spec["fmu"], base, dirs, path, lines.find(table, "fmu") or cline, name)
+        fmu = _resolve_fmu(spec["fmu"], base, dirs, path, lines.find(table, "fmu") or cline, name,
+                           _fmu_dir_origin(fmu_dir))
         key = file_key(fmu)  # read once for both
         try:
             info = read_model_info(fmu, key=key)

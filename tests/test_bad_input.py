@@ -434,3 +434,51 @@ def test_a_missing_fmu_dir_is_an_error_not_passed_over(command, tmp_path, capsys
     assert exc.value.code == 2
     assert f"argument --fmu-dir: {missing}: no such folder" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.fixture
+def cwd_with_build_fmus(fmu_dir, tmp_path, monkeypatch):
+    """A current folder whose build/fmus holds working FMUs: the folder a wrong lookup falls back to."""
+    (tmp_path / "build").mkdir()
+    shutil.copytree(fmu_dir, tmp_path / "build" / "fmus")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("WORM_FMU_DIR", raising=False)
+    return tmp_path
+
+
+@pytest.mark.parametrize("how", ["--fmu-dir", "WORM_FMU_DIR"])
+def test_a_given_fmu_folder_without_the_fmus_is_an_error_not_build_fmus(how, cwd_with_build_fmus, monkeypatch,
+                                                                      capsys):
+    """--fmu-dir / $WORM_FMU_DIR naming a folder without the FMUs: exit 2 naming it, not build/fmus's FMUs."""
+    empty = cwd_with_build_fmus / "my_fmus"
+    empty.mkdir()
+    argv = ["run", str(SCENARIOS / "smoke.toml"), "--out", str(cwd_with_build_fmus / "out")]
+    if how == "--fmu-dir":
+        argv += ["--fmu-dir", str(empty)]
+    else:
+        monkeypatch.setenv("WORM_FMU_DIR", str(empty))
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "internal error" not in err, err
+    assert "not found in the folder given by" in err and str(empty) in err and how in err, err
+    assert "build/fmus" in err  # says it was not looked up there
+    assert not (cwd_with_build_fmus / "out" / "results.csv").exists()
+
+
+def test_a_missing_worm_fmu_dir_is_an_error_naming_the_variable(cwd_with_build_fmus, monkeypatch, capsys):
+    missing = cwd_with_build_fmus / "no_such_fmus"
+    monkeypatch.setenv("WORM_FMU_DIR", str(missing))
+    for argv in (["run", str(SCENARIOS / "smoke.toml"), "--out", str(cwd_with_build_fmus / "out")],
+                 ["validate"]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and f"WORM_FMU_DIR={missing}: no such folder" in err, err
+    assert not (cwd_with_build_fmus / "out" / "results.csv").exists()
+
+
+def test_the_default_build_fmus_is_still_found(cwd_with_build_fmus, capsys):
+    """Without --fmu-dir and $WORM_FMU_DIR, names are looked up in build/fmus of the current folder."""
+    from orchestrator.scenario import load_scenario
+
+    sc = load_scenario(SCENARIOS / "smoke.toml")
+    assert {c.fmu.parent for c in sc.components.values()} == {(cwd_with_build_fmus / "build" / "fmus").resolve()}
