@@ -256,11 +256,15 @@ def cmd_optimize(args):
     if opt is None:
         print("  no feasible run: see history.csv", file=sys.stderr)
         return (130 if "SIGINT" in s["status"] else 143) if stopped else 1
+    from .optimize import with_unit
+
+    unit = s.get("units", {}).get
     for k, v in opt["parameters"].items():
-        print(f"  {k} = {v:.6g}" + ("  (at a bound)" if k in opt["at_bound"] else ""))
-    print(f"  {s['sense']} {s['objective']}: {opt['objective']:.6g}")
+        print(f"  {k} = {with_unit(v, unit(k, ''))}" + ("  (at a bound)" if k in opt["at_bound"] else ""))
+    print(f"  {s['sense']} {s['objective']}: {with_unit(opt['objective'], unit(s['objective'], ''))}")
     for c in opt["constraints"]:
-        print(f"  {c['metric']} = {c['value']:.6g}" + ("  (at its limit)" if c["at_limit"] else ""))
+        print(f"  {c['metric']} = {with_unit(c['value'], unit(c['metric'], ''))}"
+              + ("  (at its limit)" if c["at_limit"] else ""))
     return (130 if "SIGINT" in s["status"] else 143) if stopped else 0
 
 

@@ -186,6 +186,29 @@ def parse_problem(scenario, budget: Optional[int] = None) -> Problem:
 
 
 # ---------------------------------------------------------------- one point
+#: the unit of an analysis-summary metric, from its name's suffix (``steady_speed_m_s``: m/s)
+SUFFIX_UNITS = (("_m_s", "m/s"), ("_cm_s", "cm/s"), ("_psi", "psi"), ("_pa", "Pa"), ("_cm", "cm"), ("_m", "m"),
+                ("_hz", "Hz"), ("_s", "s"))
+
+
+def unit_of(scenario, name: str) -> str:
+    """The unit of a metric (``max.pneumatics.p_central``: the variable table's, SI) or of a parameter
+    (``controller.protrusion_time``), for people; "" when it has none (or is dimensionless)."""
+    head, _, rest = name.partition(".")
+    comp, _, var = (rest if head in SIGNAL_STATS else name).partition(".")
+    spec = scenario.components.get(comp) if var else None
+    if spec is not None and var in spec.info.variables:
+        unit = spec.info.variables[var].unit or ""
+        return "" if unit == "1" else unit
+    last = name.rsplit(".", 1)[-1].lower()
+    return next((u for suffix, u in SUFFIX_UNITS if last.endswith(suffix)), "")
+
+
+def with_unit(value: float, unit: str) -> str:
+    """``20891.2 Pa``: the value to 6 significant digits and its unit."""
+    return f"{value:.6g}" + (f" {unit}" if unit else "")
+
+
 def metric_value(metric: str, result, analysis: Optional[dict]) -> float:
     """The value of a metric from a run's recorded signals or its analysis summary."""
     head, _, rest = metric.partition(".")
@@ -541,6 +564,7 @@ def run_optimize(source, out_dir, workers: Optional[int] = None, overrides=None,
                                     f"[optimize] section, the overrides or the FMUs changed); use another --out, "
                                     f"or --restart to discard them")
             table.unlink()
+    units = {n: unit_of(scenario, n) for n in [*problem.names, problem.objective, *problem.metrics]}
     write_summary(meta, {"fingerprint": fp, "scenario": str(scenario.path), "overrides": dict(overrides or {}),
                          "variables": {v.name: [v.lo, v.hi] for v in problem.variables},
                          "objective": problem.objective, "sense": problem.sense,
@@ -603,6 +627,7 @@ def run_optimize(source, out_dir, workers: Optional[int] = None, overrides=None,
         "workers": workers, "wall_time_s": wall, "de_message": message, "de_iterations": nit,
         "seed": problem.seed,
         "bounds": {v.name: [v.lo, v.hi] for v in problem.variables},
+        "units": units,
     }
     notes = []
     if beyond:
@@ -630,7 +655,8 @@ def run_optimize(source, out_dir, workers: Optional[int] = None, overrides=None,
                          if min(x - v.lo, v.hi - x) <= 0.01 * span[v.name]],
         }
     try:
-        summary["plots"] = [str(plot_convergence(history, problem, out / "convergence.png", within))]
+        summary["plots"] = [str(plot_convergence(history, problem, out / "convergence.png", within,
+                                                   unit=units[problem.objective]))]
     except Exception as exc:  # keep the results whatever the plot does
         summary["plot_error"] = f"{type(exc).__name__}: {exc}"
     write_summary(out / "optimum.json", summary)
@@ -658,7 +684,20 @@ def convergence(history: History, problem: Problem, within: Optional[set] = None
     return np.array(obj, dtype=float), np.array(ok, dtype=bool), np.array(best, dtype=float)
 
 
-def plot_convergence(history: History, problem: Problem, path: Path, within: Optional[set] = None) -> Path:
+def plot_convergence(history: History, problem: Problem, path: Path, within: Optional[set] = None,
+                     unit: str = "") -> Path:
+    """``convergence_figure`` saved to ``path``."""
+    import matplotlib.pyplot as plt
+
+    fig = convergence_figure(history, problem, within, unit)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def convergence_figure(history: History, problem: Problem, within: Optional[set] = None, unit: str = ""):
+    """The figure of ``convergence.png``: each run's objective and the best so far; ``unit``: the
+    objective's (``unit_of``), on the y axis."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -672,7 +711,7 @@ def plot_convergence(history: History, problem: Problem, path: Path, within: Opt
         ax.plot(n[~ok], obj[~ok], "x", ms=4, color="tab:red", alpha=0.6, label="infeasible / failed")
     ax.step(n, best, where="post", color="k", lw=1.5, label="best feasible so far")
     ax.set_xlabel("evaluation")
-    ax.set_ylabel(problem.objective)
+    ax.set_ylabel(f"{problem.objective} [{unit}]" if unit else f"{problem.objective} (no unit)")
     import textwrap
 
     title = f"{problem.sense} {problem.objective} over {', '.join(problem.names)}"
@@ -680,6 +719,4 @@ def plot_convergence(history: History, problem: Problem, path: Path, within: Opt
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return fig

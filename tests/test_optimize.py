@@ -142,7 +142,7 @@ def test_a_smaller_budget_reports_the_best_within_it_and_says_the_history_holds_
     note = (f"history.csv holds {m} runs, more than the {n} this search of budget 20 visits: the optimum is the "
             f"best of those {n} (raise --budget to search on; the other {m - n} are not used)")
     assert again["note"] == note and f"  note: {note}\n" in text
-    assert f"controller.ff_phase = {first['optimum']['parameters']['controller.ff_phase']:.6g}\n" in text
+    assert f"controller.ff_phase = {first['optimum']['parameters']['controller.ff_phase']:.6g} rad\n" in text
 
 
 def test_a_different_problem_in_the_folder_is_refused(fmu_dir, tmp_path):
@@ -166,6 +166,32 @@ def test_problem_errors_name_what_is_wrong(fmu_dir, tmp_path):
     unknown = _phase_problem(tmp_path, extra='[[optimize.constraints]]\nmetric = "max.pneumatics.p_central"\nmax = 1\n')
     with pytest.raises(ScenarioError, match="no component 'pneumatics'"):
         run_optimize(unknown, tmp_path / "c", fmu_dir=fmu_dir)
+
+
+def test_optimize_says_the_units_of_the_optimum_constraints_and_convergence_axis(fmu_dir, tmp_path, capsys):
+    """Values are printed with their SI unit from the variable table (f_a: N; ff_phase: rad), and
+    convergence.png's y axis names the objective's unit."""
+    import matplotlib.pyplot as plt
+
+    sc = _phase_problem(tmp_path, budget=20, extra='[[optimize.constraints]]\nmetric = "max.controller.f_a"\n'
+                                                    'max = "100 N"\n')
+    assert main(["optimize", str(sc), "--out", str(tmp_path / "o"), "--fmu-dir", str(fmu_dir), "--workers", "1"]) == 0
+    text = capsys.readouterr().out
+    s = json.loads((tmp_path / "o" / "optimum.json").read_text())
+    assert s["units"] == {"controller.ff_phase": "rad", "final.controller.f_a": "N", "max.controller.f_a": "N"}
+    opt = s["optimum"]
+    assert f"  maximize final.controller.f_a: {opt['objective']:.6g} N\n" in text
+    assert f"  max.controller.f_a = {opt['constraints'][0]['value']:.6g} N" in text
+    assert f"  controller.ff_phase = {opt['parameters']['controller.ff_phase']:.6g} rad" in text
+    sc_loaded = optimize.load_scenario(sc, None, fmu_dir)
+    problem = optimize.parse_problem(sc_loaded)
+    fig = optimize.convergence_figure(optimize.History(tmp_path / "o" / "history.csv", problem), problem, unit="N")
+    try:
+        assert fig.axes[0].get_ylabel() == "final.controller.f_a [N]"
+    finally:
+        plt.close(fig)
+    assert optimize.unit_of(sc_loaded, "metrics.steady_speed_m_s") == "m/s"
+    assert optimize.unit_of(sc_loaded, "actuators.central.rmse_window_psi") == "psi"
 
 
 def test_cli_optimize_end_to_end(fmu_dir, tmp_path, capsys):
