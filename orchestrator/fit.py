@@ -404,10 +404,13 @@ def residual_figure(t, Y, model, cols, scales, units: Optional[Sequence[Optional
         ax.plot(t, model[:, j], "-", lw=1, color="tab:blue", label="fitted model")
         ax.set_ylabel(f"{c.split('.', 1)[-1]} {_in(units[j])}", fontsize=8)
         ax2 = ax.twinx()
-        ax2.plot(t, res, "-", lw=0.6, color="tab:red", alpha=0.7)
+        ax2.plot(t, res, "-", lw=0.6, color="tab:red", alpha=0.7, label="residual (model - data), right axis")
         ax2.set_ylabel(f"residual {_in(units[j])}", color="tab:red", fontsize=8)
-        ax.set_title(c, fontsize=9)
-        ax.legend(fontsize=7, loc="upper left")
+        ax.set_title(c, fontsize=9, loc="left")
+        # above the axes, not over the data (an upper-left legend hid the first 0.05 s)
+        handles = ax.get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]
+        ax.legend(handles=handles, fontsize=7, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=3,
+                  frameon=False, borderaxespad=0.2, markerscale=4)
         axes[j, 1].hist(res / scales[j], bins=40, color="tab:red", alpha=0.7)
         axes[j, 1].set_title(f"scaled residuals (scale {scales[j]:.3g} {units[j] or ''})".replace(" )", ")"),
                              fontsize=8)

@@ -124,6 +124,13 @@ def test_residual_plot_axes_carry_the_variables_units(fmu_dir):
         assert ys == ["x_cm [m]", "samples", "p_central [Pa]", "samples", "residual [m]", "residual [Pa]"]
         assert xs == ["", "residual / scale [1]", "time [s]", "residual / scale [1]", "", ""]
         assert fig.axes[1].get_title() == "scaled residuals (scale 0.0002 m)"
+        fig.canvas.draw()  # the legend above the data axes, not over the data's start
+        r = fig.canvas.get_renderer()
+        for ax in (fig.axes[0], fig.axes[2]):
+            leg = ax.get_legend()
+            assert leg.get_window_extent(r).y0 >= ax.get_window_extent(r).y1 - 1
+            assert [t.get_text() for t in leg.get_texts()] == ["data", "fitted model",
+                                                                "residual (model - data), right axis"]
     finally:
         plt.close(fig)
     fig = residual_figure(t, Y, model, COLS, np.array(NOISE))  # a unit the FMU does not declare is said so

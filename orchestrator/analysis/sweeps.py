@@ -1,6 +1,7 @@
 """Sweep tables: a heatmap (Fig. 4b) or curves (Fig. 4c), and the numbers the paper's claims need."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -51,37 +52,89 @@ def summarize(rows, scenario) -> dict:
     return out
 
 
+MAX_TICKS = 10  # more distinct values on an axis than this: matplotlib's own ticks, not one per value
+
+
+def run_length_text(rows, scenario) -> str:
+    """How long the runs were: ``runs of 3 s`` (or ``runs of 2 to 5 s`` when the sweep sets the stop time)."""
+    if rows and "simulation.stop_time" in rows[0]:
+        t = _num(rows, "simulation.stop_time") - scenario.start_time
+        lo, hi = float(np.nanmin(t)), float(np.nanmax(t))
+        return f"runs of {lo:g} s" if lo == hi else f"runs of {lo:g} to {hi:g} s"
+    return f"runs of {scenario.stop_time - scenario.start_time:g} s"
+
+
+def title_of(spec, rows, scenario) -> str:
+    """The plot's title: ``[sweep.plot] title`` (``{stop_time:g}`` filled in), else the scenario's
+    description; followed by the runs' length unless the title says it (``{stop_time}``), since a
+    description may name the parent scenario's length (``..., 75 s``)."""
+    fmt = {"stop_time": scenario.stop_time - scenario.start_time}
+    raw = str(spec.get("title", scenario.description or scenario.name))
+    title = raw.format(**fmt)
+    if "{stop_time" in raw:
+        return title
+    if "title" not in spec:  # a description's own length (", 75 s") is the parent scenario's: replaced
+        title = re.sub(r",\s*[0-9.]+\s*s$", "", title)
+    return f"{title} ({run_length_text(rows, scenario)})"
+
+
 def plot(rows, scenario, out_dir: Path):
     spec = scenario.sweep.get("plot", {})
     rows = _ok(rows)
     if not rows or not spec:
         return []
+    import matplotlib.pyplot as plt
+
+    fig = sweep_figure(rows, scenario)
+    path = Path(out_dir) / spec.get("file", f"{scenario.name}.png")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return [path]
+
+
+def sweep_figure(rows, scenario):
+    """The figure of the sweep's plot (``[sweep.plot]``) over its rows with status ok."""
+    import textwrap
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    spec = scenario.sweep.get("plot", {})
+    rows = _ok(rows)
     # labels and titles may say {stop_time:g}: a shortened run is labelled as such
     fmt = {"stop_time": scenario.stop_time - scenario.start_time}
     labels = {k: str(v).format(**fmt) for k, v in spec.get("labels", {}).items()}
-    name = spec.get("file", f"{scenario.name}.png")
     fig, ax = plt.subplots(figsize=(7, 5.2))
     z = _num(rows, spec["z"]) * float(spec.get("z_scale", 1.0))
     if spec.get("kind") == "heatmap":
         x, y = _num(rows, spec["x"]), _num(rows, spec["y"])
         xs, ys = np.unique(x), np.unique(y)
-        grid = np.full((len(ys), len(xs)), np.nan)
-        for xi, yi, zi in zip(x, y, z):
-            grid[np.searchsorted(ys, yi), np.searchsorted(xs, xi)] = zi
-        im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis",
-                       extent=[xs[0] - 0.5 * _d(xs), xs[-1] + 0.5 * _d(xs), ys[0] - 0.5 * _d(ys), ys[-1] + 0.5 * _d(ys)])
+        cells = {(float(a), float(b)) for a, b in zip(x, y)}
+        if len(cells) == len(xs) * len(ys):  # a full grid: one cell per point
+            grid = np.full((len(ys), len(xs)), np.nan)
+            for xi, yi, zi in zip(x, y, z):
+                grid[np.searchsorted(ys, yi), np.searchsorted(xs, xi)] = zi
+            im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis",
+                           extent=[xs[0] - 0.5 * _d(xs), xs[-1] + 0.5 * _d(xs), ys[0] - 0.5 * _d(ys),
+                                   ys[-1] + 0.5 * _d(ys)])
+            for set_ticks, set_labels, vs in ((ax.set_xticks, ax.set_xticklabels, xs),
+                                              (ax.set_yticks, ax.set_yticklabels, ys)):
+                if len(vs) <= MAX_TICKS:
+                    set_ticks(vs)
+                    set_labels([f"{v:.3g}" for v in vs], fontsize=8)
+        else:  # scattered points (random, lhs): each where it is, coloured by z
+            im = ax.scatter(x, y, c=z, cmap="viridis", s=60, marker="s", edgecolors="none")
+            ax.grid(alpha=0.3)
+            for xi, yi, zi in zip(x, y, z):
+                ax.annotate(f"{zi:.3g}", (xi, yi), xytext=(0, 7), textcoords="offset points", ha="center",
+                            fontsize=7)
+        ax.tick_params(labelsize=8)
         fig.colorbar(im, ax=ax, label=labels.get("z", spec["z"]))
-        ax.set_xticks(xs)
-        ax.set_yticks(ys)
-        ax.set_xticklabels([f"{v:g}" for v in xs], fontsize=8)
-        ax.set_yticklabels([f"{v:g}" for v in ys], fontsize=8)
-        for xi, yi, zi in zip(x, y, z):
-            ax.text(xi, yi, f"{zi:.2g}", ha="center", va="center", fontsize=6, color="w")
+        if len(cells) == len(xs) * len(ys):
+            for xi, yi, zi in zip(x, y, z):
+                ax.text(xi, yi, f"{zi:.2g}", ha="center", va="center", fontsize=6, color="w")
         ax.set_xlabel(labels.get("x", spec["x"]))
         ax.set_ylabel(labels.get("y", spec["y"]))
     else:
@@ -101,12 +154,9 @@ def plot(rows, scenario, out_dir: Path):
         if gkey:
             ax.legend()
         ax.grid(alpha=0.3)
-    ax.set_title(str(spec.get("title", scenario.description)).format(**fmt), fontsize=10)
+    ax.set_title("\n".join(textwrap.wrap(title_of(spec, rows, scenario), 64)), fontsize=10)  # wrapped, not clipped
     fig.tight_layout()
-    path = Path(out_dir) / name
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return [path]
+    return fig
 
 
 def _d(v):

@@ -1,0 +1,111 @@
+"""The generic plots say what they show: units on the axes, legends beside the data, titles that fit
+and say the runs' length, tick labels that do not overlap (read from the figure objects)."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from orchestrator import run_scenario
+from orchestrator.analysis import sweeps, timeseries
+from orchestrator.recorder import Result
+from orchestrator.scenario import load_scenario
+from tests.conftest import SCENARIOS
+
+
+def _extent(artist, fig):
+    return artist.get_window_extent(fig.canvas.get_renderer())
+
+
+def test_signals_png_has_one_axes_per_unit_labelled_and_the_legend_beside_it(fmu_dir, tmp_path):
+    import matplotlib.pyplot as plt
+
+    run_scenario(SCENARIOS / "smoke.toml", tmp_path, fmu_dir=fmu_dir, overrides={"simulation.stop_time": 0.2},
+                 plots=False)
+    result = Result.from_csv(tmp_path / "results.csv")
+    sc = load_scenario(SCENARIOS / "smoke.toml", None, fmu_dir)
+    fig = timeseries.signals_figure(result, sc)
+    try:
+        fig.canvas.draw()
+        labels = [a.get_ylabel() for a in fig.axes]
+        assert labels == ["[m]", "[m/s]", "[Pa]", "[N]", "[1 (dimensionless)]", "[no unit declared]"]
+        for ax in fig.axes:  # every signal in the axes of its own unit
+            unit = ax.get_ylabel()[1:-1]
+            for line in ax.get_lines():
+                assert timeseries.unit_label(timeseries.unit_of(sc, line.get_label())) == unit, line.get_label()
+            assert _extent(ax.get_legend(), fig).x0 >= _extent(ax, fig).x1  # beside the axes, not over it
+        duties = {l.get_label() for l in fig.axes[4].get_lines()}
+        assert {"controller.duty_rear", "controller.duty_central", "controller.duty_front"} <= duties
+        assert {l.get_label() for l in fig.axes[2].get_lines()} >= {"pneumatics.p_central", "controller.p_ref_central"}
+        assert fig.axes[-1].get_xlabel() == "time [s]"
+        plotted = sum(len(a.get_lines()) for a in fig.axes)
+        assert plotted == len(result.columns) - 1  # none dropped
+    finally:
+        plt.close(fig)
+
+
+def _sweep_scenario(kind="heatmap", title=None):
+    plot = {"kind": kind, "x": "controller.protrusion_time", "y": "controller.stance_time", "z": "worm_dynamics.x_cm"}
+    if title:
+        plot["title"] = title
+    return SimpleNamespace(sweep={"plot": plot}, stop_time=3.0, start_time=0.0, name="paper_experiment",
+                           description="Paper experiment (Sections V-VI, Table I, Fig. 8, Fig. 9): PID gait on "
+                                       "the pneumatic plant, 75 s")
+
+
+def _rows(xs, ys):
+    rng = np.random.default_rng(0)
+    return [{"controller.protrusion_time": repr(float(x)), "controller.stance_time": repr(float(y)),
+             "worm_dynamics.x_cm": repr(float(rng.uniform(0.015, 0.017))), "status": "ok"} for x, y in zip(xs, ys)]
+
+
+def _no_overlap(fig, labels):
+    boxes = [_extent(t, fig) for t in labels if t.get_visible() and t.get_text()]
+    boxes.sort(key=lambda b: b.x0)
+    return all(a.x1 <= b.x0 for a, b in zip(boxes, boxes[1:]))
+
+
+def test_lhs_heatmap_title_fits_says_the_runs_length_and_ticks_do_not_overlap():
+    import matplotlib.pyplot as plt
+
+    rng = np.random.default_rng(1)  # a Latin hypercube's 8 scattered points (1.63105, 1.73248, ...)
+    xs = (rng.permutation(8) + rng.uniform(size=8)) / 8 * 0.8 + 1.2
+    ys = (rng.permutation(8) + rng.uniform(size=8)) / 8 + 2.0
+    fig = sweeps.sweep_figure(_rows(xs, ys), _sweep_scenario())
+    try:
+        fig.canvas.draw()
+        ax = fig.axes[0]
+        title = ax.get_title()
+        assert "runs of 3 s" in title and "75 s" not in title
+        t, f = _extent(ax.title, fig), fig.bbox
+        assert t.x0 >= f.x0 and t.x1 <= f.x1 and t.y1 <= f.y1  # not clipped
+        # each point drawn where it is (a grid image would put the i-th value's cell at i * spacing)
+        assert np.array_equal(np.asarray(ax.collections[0].get_offsets()), np.column_stack([xs, ys]))
+        assert _no_overlap(fig, ax.get_xticklabels())
+        assert all(len(l.get_text().replace("−", "-").lstrip("-").replace(".", "")) <= 4
+                   for l in ax.get_xticklabels() if l.get_text())
+    finally:
+        plt.close(fig)
+
+
+def test_grid_heatmap_ticks_have_three_significant_digits_and_a_title_with_stop_time_is_kept():
+    import matplotlib.pyplot as plt
+
+    gx, gy = np.meshgrid(np.linspace(1.2, 2.0, 4) + 1e-5 / 3, np.linspace(2.0, 3.0, 3))
+    sc = _sweep_scenario(title="displacement after {stop_time:g} s")
+    fig = sweeps.sweep_figure(_rows(gx.ravel(), gy.ravel()), sc)
+    try:
+        fig.canvas.draw()
+        ax = fig.axes[0]
+        assert [l.get_text() for l in ax.get_xticklabels()] == ["1.2", "1.47", "1.73", "2"]
+        assert ax.get_title() == "displacement after 3 s"
+        assert _no_overlap(fig, ax.get_xticklabels())
+    finally:
+        plt.close(fig)
+
+
+@pytest.mark.parametrize("swept, text", [((2.0, 2.0), "runs of 2 s"), ((2.0, 5.0), "runs of 2 to 5 s")])
+def test_the_runs_length_follows_a_swept_stop_time(swept, text):
+    rows = [{"simulation.stop_time": repr(v)} for v in swept]
+    assert sweeps.run_length_text(rows, _sweep_scenario()) == text
