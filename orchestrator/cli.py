@@ -66,7 +66,7 @@ def _positive_int(text):
 
 
 def _existing_dir(text):
-    """--fmu-dir: a folder that exists (a mistyped one would otherwise be passed over for build/fmus)."""
+    """--fmu-dir: a folder that exists (FMU names are looked up only there; a typo is named at once)."""
     if not os.path.isdir(text):
         raise argparse.ArgumentTypeError(f"{text}: no such folder" if not os.path.exists(text) else
                                          f"{text}: not a folder")
@@ -119,7 +119,8 @@ def cmd_build(args):
     from fmus.common import vector_libm
 
     try:  # the batch engine's exact sin/exp/log/pow loops, so that the first sweep does not compile them
-        print(f"built {vector_libm.build()} (the batch engine's C library loops)")
+        path, compiled = vector_libm.build_status()
+        print(f"{'built' if compiled else 'cached (reused)'} {path} (the batch engine's C library loops)")
     except (RuntimeError, OSError) as exc:
         print(f"note: the batch engine's C library loops were not built ({' '.join(str(exc).split())[:300]}); "
               f"on AVX-512 machines it maps Python's math instead (exact, slower)", file=sys.stderr)
@@ -269,11 +270,15 @@ def cmd_optimize(args):
     if opt is None:
         print("  no feasible run: see history.csv", file=sys.stderr)
         return (130 if "SIGINT" in s["status"] else 143) if stopped else 1
+    from .optimize import with_unit
+
+    unit = s.get("units", {}).get
     for k, v in opt["parameters"].items():
-        print(f"  {k} = {v:.6g}" + ("  (at a bound)" if k in opt["at_bound"] else ""))
-    print(f"  {s['sense']} {s['objective']}: {opt['objective']:.6g}")
+        print(f"  {k} = {with_unit(v, unit(k, ''))}" + ("  (at a bound)" if k in opt["at_bound"] else ""))
+    print(f"  {s['sense']} {s['objective']}: {with_unit(opt['objective'], unit(s['objective'], ''))}")
     for c in opt["constraints"]:
-        print(f"  {c['metric']} = {c['value']:.6g}" + ("  (at its limit)" if c["at_limit"] else ""))
+        print(f"  {c['metric']} = {with_unit(c['value'], unit(c['metric'], ''))}"
+              + ("  (at its limit)" if c["at_limit"] else ""))
     return (130 if "SIGINT" in s["status"] else 143) if stopped else 0
 
 
@@ -390,8 +395,8 @@ def make_parser():
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
-    fmu_dir = dict(default=None, type=_existing_dir, help="where FMU names are looked up after the scenario's folder "
-                                      "(default: $WORM_FMU_DIR, else build/fmus)")
+    fmu_dir = dict(default=None, type=_existing_dir, help="where FMU names are looked up after the scenario's folder, "
+                                      "only there (default: $WORM_FMU_DIR, else build/fmus)")
 
     b = sub.add_parser("build", help="build the three FMUs (FMI 2.0 co-simulation; --fmi 3: FMI 3.0)",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -565,7 +570,12 @@ def make_parser():
     x.add_argument("--fmu-dir", **fmu_dir)
     x.set_defaults(func=cmd_export_fmu)
 
-    d = sub.add_parser("docs", help="regenerate the variable tables in the FMU READMEs",
+    d = sub.add_parser("docs", help="regenerate the variable tables in the FMU READMEs and README's paper table "
+                                    "(from results/paper/report.md or $WORM_PAPER_REPORT, of a full `worm-cosim paper`)",
+                       description="Regenerate the variable tables in fmus/*/README.md from the code, and README.md's "
+                                   "paper table from the report.md of a full `worm-cosim paper` run "
+                                   "($WORM_PAPER_REPORT, else results/paper/report.md if present; a --quick "
+                                   "report is refused).",
                        epilog="example: worm-cosim docs --check")
     d.add_argument("--check", action="store_true", help="only report, exit 1 if out of date")
     d.set_defaults(func=cmd_docs)
