@@ -455,12 +455,17 @@ def best_of(problem: Problem, history: History, within: Optional[set] = None):
 
 
 # ---------------------------------------------------------------- the search
-def _fingerprint(scenario, problem: Problem) -> str:
+def _fingerprint(scenario, problem: Problem, execution: bool = False) -> str:
+    """What the runs in history.csv depend on; not the budget (a larger one continues the same search)
+    nor the execution mode (the in-process classes, the binaries and the batch engine give the same
+    bits), unless ``execution`` (how releases before 2026-12 computed it, still accepted)."""
     from .sweep import fingerprint
 
     sc = copy.copy(scenario)
     raw = copy.deepcopy(scenario.raw)
-    raw.get("optimize", {}).pop("budget", None)  # a larger budget continues the same search
+    raw.get("optimize", {}).pop("budget", None)
+    if not execution and isinstance(raw.get("simulation"), dict):
+        raw["simulation"].pop("execution", None)
     sc.raw = raw
     spec = {"variables": [(v.name, v.lo, v.hi) for v in problem.variables], "objective": problem.objective,
             "sense": problem.sense, "constraints": [(c.metric, c.lo, c.hi, c.penalty) for c in problem.constraints],
@@ -558,7 +563,7 @@ def run_optimize(source, out_dir, workers: Optional[int] = None, overrides=None,
     meta, table = out / "problem.json", out / "history.csv"
     if table.exists():
         old = json.loads(meta.read_text()).get("fingerprint") if meta.exists() else None
-        if old != fp:
+        if old != fp and old != _fingerprint(scenario, problem, execution=True):
             if not restart:
                 raise ScenarioError(f"{table} holds the runs of a different optimisation (the scenario, the "
                                     f"[optimize] section, the overrides or the FMUs changed); use another --out, "

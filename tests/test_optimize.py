@@ -145,6 +145,27 @@ def test_a_smaller_budget_reports_the_best_within_it_and_says_the_history_holds_
     assert f"controller.ff_phase = {first['optimum']['parameters']['controller.ff_phase']:.6g} rad\n" in text
 
 
+def test_the_execution_mode_does_not_make_a_different_problem(fmu_dir, tmp_path):
+    """--in-process, the binaries and the batch engine give the same bits: a search continues across
+    them (sweeps do the same), and a history written before the mode left the identity is still taken."""
+    from orchestrator.optimize import _fingerprint, parse_problem
+    from orchestrator.scenario import load_scenario
+
+    sc = _phase_problem(tmp_path, budget=20)
+    out = tmp_path / "o"
+    first = run_optimize(sc, out, workers=1, fmu_dir=fmu_dir, overrides={"simulation.execution": "in-process"})
+    n = first["evaluations"]["computed"]
+    again = run_optimize(sc, out, workers=1, fmu_dir=fmu_dir, batch=False)
+    assert again["evaluations"]["computed"] == 0 and again["evaluations"]["reused"] == n
+    # an older problem.json: its fingerprint included the execution mode
+    scenario = load_scenario(sc, {"simulation.execution": "in-process"}, fmu_dir)
+    meta = json.loads((out / "problem.json").read_text())
+    meta["fingerprint"] = _fingerprint(scenario, parse_problem(scenario, None), execution=True)
+    (out / "problem.json").write_text(json.dumps(meta))
+    old = run_optimize(sc, out, workers=1, fmu_dir=fmu_dir, overrides={"simulation.execution": "in-process"})
+    assert old["evaluations"]["computed"] == 0 and old["evaluations"]["reused"] == n
+
+
 def test_a_different_problem_in_the_folder_is_refused(fmu_dir, tmp_path):
     sc = _phase_problem(tmp_path, budget=20)
     out = tmp_path / "o"
