@@ -13,6 +13,8 @@ from typing import List
 
 import numpy as np
 
+from fmus.worm_dynamics.model import _coulomb_pair
+
 _BODY_STATE = ("x1", "v1", "x2", "v2")
 _BODY_INPUTS = ("f_a", "mu1", "mu2")
 _BODY_CONTACT = ("f1", "f2", "stuck1", "stuck2")
@@ -28,8 +30,6 @@ def body_step_coulomb(body, scalars: List, t: float, h: float, kernel=None) -> i
     through ``kernel`` (its C form, ``orchestrator/batch_kernels.py: body()``) or, without one, its
     numpy form; then the points where an event falls inside the step by the scalar event loop.
     Returns the number of those points."""
-    from fmus.worm_dynamics.model import _coulomb_pair
-
     k = len(scalars)
     x0 = [getattr(body, n) for n in _BODY_STATE]
     out = (kernel or _coulomb_pair)(*body.coulomb_pair_arguments(h))

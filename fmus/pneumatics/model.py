@@ -749,17 +749,14 @@ class Pneumatics:
             else:  # the same function's C form over the batch (``orchestrator/batch.py``)
                 ps, pv, m0, m1, m2, g0, g1, g2, q_in, q_out = rk4(
                     count, hs, ps, pv, m0, m1, m2, f0, f1, f2, g0, g1, g2, q_in, q_out, *args)
-        y = [ps, pv, m0, m1, m2]
-        pg[0], pg[1], pg[2] = g0, g1, g2
-        self._y = y
+        self._y = [ps, pv, m0, m1, m2]
         self._pumped[0] = self._pumped[0] + q_in  # not in place: may be an array the outputs share
         self._pumped[1] = self._pumped[1] + q_out
+        three = (m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, g0, g1, g2, phi, pcol)
         if rk4 is None:
-            pg[0], pg[1], pg[2] = _three_pressures(m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n,
-                                                   g0, g1, g2, phi, pcol)
+            pg[0], pg[1], pg[2] = _three_pressures(*three)
         else:
-            pg[0], pg[1], pg[2] = self._three_arrays(m0, m1, m2, vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n,
-                                                     g0, g1, g2, phi, pcol)
+            pg[0], pg[1], pg[2] = self._three_arrays(*three)
         self.duty_eff_rear, self.duty_eff_central, self.duty_eff_front = (fsum[0] / n, fsum[1] / n, fsum[2] / n)
         self.substeps = n
         end = (ps, pv, m0, m1, m2, pg[0], pg[1], pg[2], self._z[0], self._z[1], m_start[0], m_start[1], m_start[2], h,
