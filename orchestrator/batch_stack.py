@@ -90,7 +90,6 @@ class StackedRandom:
         if self._pairs is not None and len(self.generators) < MIN_K:
             self.reason = f"fewer than {MIN_K} generators (their own gauss in a loop is faster)"
         self.vectorised = not self.reason
-        self._wrote = self._held = None  # the gauss_next floats written last, as written and as an array
 
     def gauss(self, mu, sigma):
         gens = self.generators
@@ -99,20 +98,17 @@ class StackedRandom:
         held = list(map(_GAUSS_NEXT, gens))
         if held.count(None) == len(held):  # all in step, every generator draws (every other call)
             z, nxt = self._pairs(gens)
-            self._wrote, self._held = nxt.tolist(), nxt
-            any(map(setattr, gens, repeat("gauss_next"), self._wrote))  # (setattr gives None)
+            any(map(setattr, gens, repeat("gauss_next"), nxt.tolist()))  # (setattr gives None)
             return mu + z * sigma
         any(map(setattr, gens, repeat("gauss_next"), repeat(None, len(gens))))
         if None not in held:  # all in step, every generator returns the normal it holds
-            z = self._held if self._wrote is not None and all(map(operator.is_, held, self._wrote)) \
-                else np.array(held)
+            z = np.array(held)
         else:  # different phases: those without a held normal draw
             fresh = [g for g, h in zip(gens, held) if h is None]
             zf, nxt = self._pairs(fresh)
             any(map(setattr, fresh, repeat("gauss_next"), nxt.tolist()))
             zf = iter(zf.tolist())
             z = np.array([next(zf) if h is None else h for h in held])
-        self._wrote = self._held = None
         return mu + z * sigma
 
 
@@ -157,7 +153,6 @@ def _probe(pairs) -> str:
         ref, mine = [random.Random(s) for s in seeds], [random.Random(s) for s in seeds]
         stacked = StackedRandom.__new__(StackedRandom)
         stacked.generators, stacked._pairs, stacked.vectorised, stacked.reason = mine, pairs, True, ""
-        stacked._wrote = stacked._held = None
         why = ""
         for k, (mu, sigma) in enumerate(((0.0, 1.0), (101325.0, 35.0), (-2.5, 1e-3), (0.0, 1.0), (1.0, 2.0))):
             if k == 2:  # one generator drawn alone: the phases differ
