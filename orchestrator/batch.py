@@ -215,20 +215,10 @@ def run_batch(source, points: Sequence[Mapping[str, object]], finals: Sequence[s
             scenarios.append(sc)
         return run_scenarios(scenarios, finals, record=True)
     base = load_scenario(source, overrides, fmu_dir)
-    reason = eligible(base)
-    if reason:
-        raise ScenarioError(f"batch engine: {reason}", base.path)
     # resolve every point the way the FMU path would (units, mode names, bounds), then group
-    per_point = []
-    for p in points:
-        sc = load_scenario(source, dict(overrides or {}, **p), fmu_dir)
-        reason = _mode_reason(sc)
-        if reason:
-            raise ScenarioError(f"batch engine: {reason}", sc.path)
-        per_point.append((sc, _params(sc, "controller"), _params(sc, "worm_dynamics")))
-    h, n_steps, t0 = base.step_size, base.n_steps, base.start_time
-    if any((sc.step_size, sc.n_steps, sc.start_time) != (h, n_steps, t0) for sc, _, _ in per_point):
-        raise ScenarioError("batch engine: all points need the same time grid", base.path)
+    scenarios = (load_scenario(source, dict(overrides or {}, **p), fmu_dir) for p in points)
+    scenarios, (h, n_steps, t0) = _time_grid(base, scenarios)
+    per_point = [(sc, _params(sc, "controller"), _params(sc, "worm_dynamics")) for sc in scenarios]
     if "pneumatics" in base.components:
         return _run_closed_loop([sc for sc, _, _ in per_point], finals, h, n_steps, t0)
     groups: Dict[Tuple, List[int]] = defaultdict(list)
@@ -284,6 +274,25 @@ def record_rows(n_steps: int, every: int) -> int:
     return 1 + n_steps // every
 
 
+def _time_grid(base, scenarios):
+    """(the point scenarios as a list, (h, n_steps, t0)) of a batch: ``base`` eligible (checked before
+    the points, which may be an iterator that loads them), every point's modes within the engine, one
+    time grid for all; else a ``ScenarioError`` with the reason."""
+    reason = eligible(base)
+    if reason:
+        raise ScenarioError(f"batch engine: {reason}", base.path)
+    checked = []
+    for sc in scenarios:
+        reason = _mode_reason(sc)
+        if reason:
+            raise ScenarioError(f"batch engine: {reason}", sc.path)
+        checked.append(sc)
+    h, n_steps, t0 = base.step_size, base.n_steps, base.start_time
+    if any((sc.step_size, sc.n_steps, sc.start_time) != (h, n_steps, t0) for sc in checked):
+        raise ScenarioError("batch engine: all points need the same time grid", base.path)
+    return checked, (h, n_steps, t0)
+
+
 def run_scenarios(scenarios, finals: Sequence[str], record: bool = False):
     """The batch engine on loaded point scenarios (one per point, e.g. ``sweep.point_scenario``).
 
@@ -293,16 +302,7 @@ def run_scenarios(scenarios, finals: Sequence[str], record: bool = False):
     ``run_scenario``'s result for that point (``tests/test_batch_record.py``).  All points must
     record the same signals at the same interval."""
     base = scenarios[0]
-    reason = eligible(base)
-    if reason:
-        raise ScenarioError(f"batch engine: {reason}", base.path)
-    for sc in scenarios:
-        reason = _mode_reason(sc)
-        if reason:
-            raise ScenarioError(f"batch engine: {reason}", sc.path)
-    h, n_steps, t0 = base.step_size, base.n_steps, base.start_time
-    if any((sc.step_size, sc.n_steps, sc.start_time) != (h, n_steps, t0) for sc in scenarios):
-        raise ScenarioError("batch engine: all points need the same time grid", base.path)
+    scenarios, (h, n_steps, t0) = _time_grid(base, scenarios)
     if not record:
         if "pneumatics" in base.components:
             return _run_closed_loop(scenarios, finals, h, n_steps, t0)
