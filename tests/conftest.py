@@ -23,6 +23,28 @@ def _private_cache(tmp_path_factory):
         os.environ["WORM_COSIM_CACHE"] = old
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _batch_c_forms_on():
+    """The batch engine's C forms on whatever the user's ``WORM_BATCH_C`` (the tests of the numpy path
+    set it themselves), so that the C-form tests test them rather than skip."""
+    old = os.environ.pop("WORM_BATCH_C", None)
+    yield
+    if old is not None:
+        os.environ["WORM_BATCH_C"] = old
+
+
+def c_form_or_skip(kernel, reason: str):
+    """``kernel`` (a C form from ``orchestrator/batch_kernels.py``); a skip only where there is no C
+    compiler (a platform requirement), else a failure when the C form could not be made."""
+    from fmus.common import native
+
+    if kernel is None:
+        if native.find_compiler() is None:
+            pytest.skip("no C compiler")
+        pytest.fail(f"no C form: {reason}")
+    return kernel
+
+
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory) -> Path:
     """A folder holding worm_dynamics.fmu, pneumatics.fmu and controller.fmu, freshly built.

@@ -11,6 +11,7 @@ import pytest
 
 from fmus.controller.model import Controller
 from orchestrator.batch_stack import stack
+from tests.conftest import c_form_or_skip
 
 H = 1e-3
 
@@ -42,9 +43,7 @@ def test_controller_pid_gait_on_arrays_equals_each_scalar_controller(path):
     batch = stack(_controllers(params))
     assert isinstance(batch.protrusion_time, np.ndarray) and not isinstance(batch.kd_rear, np.ndarray)
     if path == "C form":  # as the batch engine steps it: _pid_gait's C form, one call a step
-        batch._pid_gait_c = batch_kernels.controller()
-        if batch._pid_gait_c is None:
-            pytest.skip(f"no C form: {batch_kernels.controller_reason()}")
+        batch._pid_gait_c = c_form_or_skip(batch_kernels.controller(), batch_kernels.controller_reason())
     meas = [[0.0, 0.0, 0.0] for _ in params]
     seen = set()
     for n in range(9000):
@@ -96,9 +95,7 @@ def test_the_batch_steps_the_controller_through_the_c_form_of_pid_gait(fmu_dir, 
     FMU binaries: the tests above); a kernel off by one ulp in one duty of one point is seen."""
     from orchestrator import batch_kernels
 
-    kernel = batch_kernels.controller()
-    if kernel is None:
-        pytest.skip(f"no C form: {batch_kernels.controller_reason()}")
+    kernel = c_form_or_skip(batch_kernels.controller(), batch_kernels.controller_reason())
     monkeypatch.setenv("WORM_BATCH_C", "0")
     assert batch_kernels.controller() is None and batch_kernels.controller_path() == "numpy: WORM_BATCH_C=0"
     _, numpy_path = _closed_loop_group(fmu_dir)
@@ -155,10 +152,7 @@ def _body_kernel(path):
 
     if path == "numpy":
         return None
-    kernel = batch_kernels.body()
-    if kernel is None:
-        pytest.skip(f"no C form of the body: {batch_kernels.body_reason()}")
-    return kernel
+    return c_form_or_skip(batch_kernels.body(), batch_kernels.body_reason())
 
 
 @pytest.mark.parametrize("path", ["C form", "numpy"])
