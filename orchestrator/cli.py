@@ -358,6 +358,7 @@ def cmd_hil(args):
     import json
 
     from .hil import run_hil
+    from .hil.pacing import timing_headline
 
     try:
         faults = json.loads(args.faults) if args.faults else None
@@ -368,14 +369,7 @@ def cmd_hil(args):
                   overrides=_overrides(args.set), grpc_address=args.grpc, faults=faults,
                   realtime=not args.no_realtime, reset_latch=args.reset_latch)
     s = res.summary
-    tm = s["hil"]["timing"]
-    late = tm.get("lateness_us", {})
-    if tm.get("clock") == "lockstep":   # no wall clock: nothing measured to print
-        timing = f"{tm['note']}, {tm['skipped_ticks']} skipped"
-    else:
-        timing = (f"lateness p50 {late.get('p50', float('nan')):.0f} us, p99 {late.get('p99', float('nan')):.0f} us, "
-                  f"p99.9 {late.get('p99.9', float('nan')):.0f} us, max {late.get('max', float('nan')):.0f} us, "
-                  f"{tm['skipped_ticks']} skipped, {tm['overruns']} overruns")
+    timing = timing_headline(s["hil"]["timing"])
     print(f"{s['scenario']} on {s['daq']}: {s['status']}; {s['steps_done']} ticks of {s['step_size_s'] * 1e3:g} ms, "
           f"{timing}; results in {args.out}")
     for k, v in s["hil"]["realtime"].items():

@@ -272,6 +272,38 @@ def test_latency_stats_summary():
     assert sum(s["histogram"]["counts"]) + s["histogram"]["overflow"] == 900
 
 
+
+def test_wall_clock_headline_says_the_warmup_max_and_the_max_gap(tmp_path, capsys, monkeypatch):
+    """`worm-cosim hil --daq emulated` on the wall clock: the printed headline carries every timing
+    figure of summary.json's hil.timing, the warm-up's max lateness (its ticks are not in the
+    percentiles) and max_gap_us included, with units; no run (the summary is made from known ticks)."""
+    import types
+
+    import orchestrator.hil
+    from orchestrator.cli import main
+
+    st = LatencyStats(1000)
+    st.late[:1000] = np.arange(1000) * 1000    # 0 .. 999 us
+    st.late[7] = 4_321_000                     # a warm-up tick 4321 us late
+    st.n, st.skipped, st.overruns, st.max_gap_ns = 1000, 2, 3, 6_789_000
+    tm = st.summary(1e-3, warmup_ticks=100)
+    summary = {"scenario": "hil_gait", "daq": "emulated", "status": "completed", "steps_done": 1000,
+               "step_size_s": 1e-3, "hil": {"timing": tm, "realtime": {}, "safety": {"trip": None}}}
+    monkeypatch.setattr(orchestrator.hil, "run_hil", lambda *a, **k: types.SimpleNamespace(summary=summary))
+    out = tmp_path / "o"
+    assert main(["hil", str(SCENARIO), "--daq", "emulated", "--duration", "1", "--out", str(out)]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert head == ("hil_gait on emulated: completed; 1000 ticks of 1 ms, lateness p50 550 us, p99 990 us, "
+                    "p99.9 998 us, max 999 us, warm-up (first 100 ticks, not in the above) lateness max 4321 us, "
+                    f"max gap between ticks 6789 us, 2 skipped, 3 overruns; results in {out}"), head
+    # without a warm-up (none configured) there is nothing to say about it; the gap still is said
+    tm = st.summary(1e-3)
+    summary["hil"]["timing"] = tm
+    assert main(["hil", str(SCENARIO), "--duration", "1", "--out", str(out)]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert "warm-up" not in head and "max 4321 us, max gap between ticks 6789 us, 2 skipped" in head, head
+
+
 # ------------------------------------------------------------------ log
 def test_ring_log_finalises_atomically(tmp_path):
     cols = ["time", "a.x", "hil.seq"]

@@ -248,6 +248,26 @@ class LatencyStats:
         return out
 
 
+def timing_headline(tm: dict) -> str:
+    """The one-line form of :meth:`LatencyStats.summary` that ``worm-cosim hil`` prints: the lateness
+    percentiles of the ticks after the warm-up, the warm-up's own maximum lateness (its ticks are left
+    out of the percentiles), the longest gap between two wake-ups and the counts; in lock-step, the note
+    and the skips. Every figure that is in the summary is said, with its unit."""
+    if tm.get("clock") == "lockstep":   # no wall clock: nothing measured to print
+        return f"{tm['note']}, {tm['skipped_ticks']} skipped"
+    nan = float("nan")
+    late = tm.get("lateness_us", {})
+    parts = [f"lateness p50 {late.get('p50', nan):.0f} us, p99 {late.get('p99', nan):.0f} us, "
+             f"p99.9 {late.get('p99.9', nan):.0f} us, max {late.get('max', nan):.0f} us"]
+    if "warmup_lateness_us" in tm:
+        parts.append(f"warm-up (first {tm.get('warmup_ticks_excluded', 0)} ticks, not in the above) "
+                     f"lateness max {tm['warmup_lateness_us']['max']:.0f} us")
+    if "max_gap_us" in tm:
+        parts.append(f"max gap between ticks {tm['max_gap_us']:.0f} us")
+    parts.append(f"{tm['skipped_ticks']} skipped, {tm['overruns']} overruns")
+    return ", ".join(parts)
+
+
 def plot_timing(stats: LatencyStats, period_s: float, path, title: str = "", lockstep: bool = False) -> Optional[str]:
     """Lateness histogram (log counts) and lateness over the run, as one PNG (in lockstep, a note
     that no timing was measured instead)."""
