@@ -46,6 +46,9 @@ SLIDING = (0.62, 0.78, 0.93)   # colour of a casing that slides / has the run's 
 STUCK = (0.72, 0.10, 0.12)     # colour of a casing that sticks / has the run's highest mu
 DEFLATED = (0.85, 0.85, 0.85)  # actuator at zero pressure (force)
 INFLATED = (0.95, 0.55, 0.10)  # actuator at the run's highest pressure (force)
+TEXT_MARGIN_IN = (0.3, 0.15)   # the clock (left) and the distance (right): inches in from the side, from the top
+TEXT_PT = 8                    # their font size [pt]
+UNHINTED = {"text.hinting": "no_hinting"}   # their extents measured as Pillow lays them out
 
 
 @dataclass
@@ -325,7 +328,11 @@ def ruler_step(width: float) -> float:
 class _Scene:
     """The figure, drawn once; each frame redraws only the moving shapes over the static background
     (matplotlib blitting) and writes the changing text with Pillow (matplotlib's text rendering would
-    be three quarters of the time of a frame).
+    be three quarters of the time of a frame). The clock and the distance are matplotlib texts that are
+    never drawn by matplotlib (animated, not in the blit list): they hold the string of the frame, the
+    font and the place (``TEXT_MARGIN_IN`` in from the figure's edges), and Pillow writes that string
+    on their baseline, in the same font at the same size; so their extents, from matplotlib's renderer,
+    say where the text is.
     """
 
     def __init__(self, crawl: Crawl, width: float, dpi: int, decimals: int = 2):
@@ -336,6 +343,7 @@ class _Scene:
         import matplotlib.pyplot as plt
         from matplotlib.collections import LineCollection
         from matplotlib.patches import Rectangle
+        from matplotlib.transforms import offset_copy
         from PIL import ImageFont
 
         self.h = HEIGHT_FRACTION * crawl.body_length
@@ -367,16 +375,52 @@ class _Scene:
                                            else "force")
         ax.text(0.5, 0.84, (crawl.title + ": " if crawl.title else "") + legend, ha="center", color="0.3",
                 transform=ax.transAxes, fontsize=7, va="top")  # under the clock and the distance
+        mono = fm.FontProperties(fname=fm.findfont("DejaVu Sans Mono"), size=TEXT_PT)
+        mx, my = TEXT_MARGIN_IN
+        self.clock, self.distance = (
+            self.fig.text(x, 1.0, "", ha=ha, va="top", fontproperties=mono, animated=True,
+                          transform=offset_copy(self.fig.transFigure, fig=self.fig, x=dx, y=-my, units="inches"))
+            for x, ha, dx in ((0.0, "left", mx), (1.0, "right", -mx)))
         self.start = ax.axvline(float(crawl.centres[0, 0]), color="0.6", lw=0.8, ls="--")
         self.moving = [self.start, self.ruler, *self.links, *self.boxes, *self.pads]
         for a in self.moving:
             a.set_animated(True)
         self.fig.canvas.draw()
         self.background = self.fig.canvas.copy_from_bbox(self.fig.bbox)
-        self.font = ImageFont.truetype(fm.findfont("DejaVu Sans Mono"), round(8 * dpi / 72))
+        try:   # the size matplotlib gives the texts (Pillow < 10.1 takes whole pixels only)
+            self.font = ImageFont.truetype(fm.findfont("DejaVu Sans Mono"), TEXT_PT * dpi / 72)
+        except TypeError:
+            self.font = ImageFont.truetype(fm.findfont("DejaVu Sans Mono"), round(TEXT_PT * dpi / 72))
         self.small = ImageFont.truetype(fm.findfont("DejaVu Sans"), round(7 * dpi / 72))
         self.height_px = self.fig.canvas.get_width_height()[1]
         self.decimals = decimals
+        # the baselines (Pillow's "ls" / "rs" anchors) of the two texts, in Pillow's pixels (y down); the
+        # layout of one line of one font has the same descent whatever the string (matplotlib: that of "lp")
+        self.clock.set_text(self.clock_text(0.0))
+        self.distance.set_text(self.distance_text(0.0))
+        r = self.fig.canvas.get_renderer()
+        self.text_anchors = []
+        with matplotlib.rc_context(UNHINTED):
+            for artist, e, x_end in zip((self.clock, self.distance), self.text_extents(), (0, 1)):
+                _, _, descent = r.get_text_width_height_descent(artist.get_text(), mono, ismath=False)
+                self.text_anchors.append(((e.x0, e.x1)[x_end], self.height_px - (e.y0 + descent)))
+
+    def text_extents(self):
+        """The clock's and the distance's boxes ``[clock, distance]`` (display pixels, y up) from
+        matplotlib's renderer, laid out unhinted as Pillow lays them out (matplotlib's hinting rounds
+        each advance to a whole pixel: 60 px instead of 64 for ``t = 999.99 s`` at 80 dpi)."""
+        import matplotlib
+
+        r = self.fig.canvas.get_renderer()
+        with matplotlib.rc_context(UNHINTED):
+            return [a.get_window_extent(r) for a in (self.clock, self.distance)]
+
+    def clock_text(self, t: float) -> str:
+        return f"t = {t:{4 + self.decimals}.{self.decimals}f} s"
+
+    @staticmethod
+    def distance_text(d: float) -> str:
+        return f"distance {100 * d:+7.2f} cm"
 
     def draw(self, f: Frame):
         """Frame ``f`` as an RGB PIL image."""
@@ -410,10 +454,10 @@ class _Scene:
         for x in ticks:
             px, py = to_px((x, -self.tick))
             text.text((px, self.height_px - py + 1), f"{100 * x:.0f}", fill=(0, 0, 0), font=self.small, anchor="mt")
-        (x0, y1), (x1, _) = self.ax.transAxes.transform([(0.01, 0.97), (0.99, 0.97)])
-        top = self.height_px - y1
-        text.text((x0, top), f"t = {f.time:{4 + self.decimals}.{self.decimals}f} s", fill=(0, 0, 0), font=self.font, anchor="la")
-        text.text((x1, top), f"distance {100 * f.distance:+7.2f} cm", fill=(0, 0, 0), font=self.font, anchor="ra")
+        self.clock.set_text(self.clock_text(f.time))
+        self.distance.set_text(self.distance_text(f.distance))
+        for artist, xy, anchor in zip((self.clock, self.distance), self.text_anchors, ("ls", "rs")):
+            text.text(xy, artist.get_text(), fill=(0, 0, 0), font=self.font, anchor=anchor)
         return image
 
 

@@ -200,6 +200,43 @@ def test_a_small_gif_has_the_expected_frames(two, capsys):
         assert im.info["duration"] == 100 and im.size == (576, 192)
 
 
+
+@pytest.mark.parametrize("dpi", [80, 150])
+def test_the_clock_and_the_distance_sit_inside_the_frame_with_a_margin(two, dpi):
+    """The clock's and the distance's extents, from matplotlib's renderer (no pixels), are at least
+    1/4 inch in from the figure's left and right edges and 1/8 inch below its top, apart from each
+    other and above the legend; and the text Pillow writes (its font-metric box at the anchor it is
+    written at) lies within those extents, so they say where the glyphs are."""
+    import dataclasses
+
+    import matplotlib.pyplot as plt
+    from PIL import Image, ImageDraw
+
+    crawl = read_crawl(two)
+    f = dataclasses.replace(frames(crawl, 10.0)[-1], time=999.99, distance=-0.9999)   # wide strings
+    scene = anim._Scene(crawl, f.view[1] - f.view[0], dpi)
+    try:
+        scene.draw(f)
+        assert (scene.clock.get_text(), scene.distance.get_text()) == ("t = 999.99 s", "distance  -99.99 cm")
+        fig = scene.fig.bbox
+        clock, dist = scene.text_extents()   # matplotlib's renderer, unhinted (as Pillow writes them)
+        legend = scene.ax.texts[0].get_window_extent(scene.fig.canvas.get_renderer())
+        for e in (clock, dist):
+            assert e.width > 0 and e.height > 0
+            assert e.x0 >= fig.x0 + dpi / 4 and e.x1 <= fig.x1 - dpi / 4, (e, fig)
+            assert e.y1 <= fig.y1 - dpi / 8 and e.y0 >= legend.y1, (e, fig, legend)
+        assert clock.x1 < dist.x0
+        draw = ImageDraw.Draw(Image.new("RGB", (round(fig.width), round(fig.height))))
+        height = scene.height_px
+        for e, artist, xy, anchor in zip((clock, dist), (scene.clock, scene.distance), scene.text_anchors,
+                                         ("ls", "rs")):
+            left, top, right, bottom = draw.textbbox(xy, artist.get_text(), font=scene.font, anchor=anchor)
+            assert e.x0 - 1.5 <= left and right <= e.x1 + 1.5, (left, right, e)
+            assert height - e.y1 - 1.5 <= top and bottom <= height - e.y0 + 1.5, (top, bottom, e, height)
+    finally:
+        plt.close(scene.fig)
+
+
 def test_an_mp4_pipes_each_frame_to_ffmpeg_as_raw_rgba(two, tmp_path, monkeypatch):
     """No ffmpeg on the CI machine: a stand-in on PATH stores what matplotlib's FFMpegWriter pipes to it."""
     fake = tmp_path / "bin" / "ffmpeg"
