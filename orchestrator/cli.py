@@ -441,7 +441,8 @@ def make_parser():
     r.add_argument("scenario")
     r.add_argument("--out", required=True, help="folder for results.csv, summary.json and plots")
     r.add_argument("--set", action="append", metavar="COMPONENT.NAME=VALUE",
-                   help="override a parameter (units allowed: --set controller.p_ref_central_2='2.5 psi')")
+                   help="override a parameter (units allowed: --set controller.p_ref_central_2='2.5 psi'); "
+                        "the plots' titles name the changes")
     r.add_argument("--fmu-dir", **fmu_dir)
     r.add_argument("--progress", action="store_true", default=None, help="always show the progress bar")
     r.add_argument("--in-process", action="store_true",

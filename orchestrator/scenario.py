@@ -209,6 +209,7 @@ class Scenario:
     raw: Dict[str, object] = field(default_factory=dict)
     execution: str = "binary"
     warnings: List[str] = field(default_factory=list)  # e.g. a connection to a side that declares no unit
+    overrides: Dict[str, object] = field(default_factory=dict)  # the changes to the file (--set), as given
 
     @property
     def n_steps(self) -> int:
@@ -546,7 +547,7 @@ def load_scenario(source, overrides: Optional[Mapping[str, object]] = None,
     return Scenario(path, str(sim.get("name", path.stem if path else "scenario")), str(sim.get("description", "")),
                     start, stop, h, algorithm, order, components, connections, record, float(interval),
                     dict(analysis), dict(raw.get("sweep", {})), dict(raw.get("hil", {})), raw,
-                    execution, warnings)
+                    execution, warnings, from_cli)
 
 
 # [analysis] kind -> the keys that kind reads (orchestrator/analysis/*; tests/test_scenario_docs.py keeps

@@ -45,6 +45,57 @@ def test_signals_png_has_one_axes_per_unit_labelled_and_the_legend_beside_it(fmu
         plt.close(fig)
 
 
+
+def test_a_runs_set_changes_are_in_its_plot_title_shortened_when_many(fmu_dir, tmp_path, monkeypatch, capsys):
+    """`worm-cosim run smoke.toml --set ...`: signals.png's title names the scenario and the changes
+    (as given, --in-process left out: same bits), so two plots of one scenario are told apart; many
+    changes are shortened to the first three and a count; no change, no second line."""
+    import matplotlib.pyplot as plt
+
+    from orchestrator import analysis
+    from orchestrator.cli import main
+
+    titles = []
+    figure = timeseries.signals_figure
+
+    def kept(result, scenario):
+        fig = figure(result, scenario)
+        fig.canvas.draw()
+        sup = fig._suptitle
+        box, inside = _extent(sup, fig), fig.bbox
+        assert inside.x0 <= box.x0 and box.x1 <= inside.x1 and box.y1 <= inside.y1, (box, inside)
+        assert all(_extent(ax, fig).y1 <= box.y0 for ax in fig.axes), "the title overlaps an axes"
+        titles.append(sup.get_text())
+        return fig
+    monkeypatch.setattr(timeseries, "signals_figure", kept)
+    monkeypatch.setenv("WORM_PLOT_WORKER", "0")   # drawn here, where the figure is looked at
+    base = ["run", str(SCENARIOS / "smoke.toml"), "--fmu-dir", str(fmu_dir), "--in-process",
+            "--set", "simulation.stop_time=0.05"]
+    assert main(base + ["--out", str(tmp_path / "a"), "--set", "pneumatics.supply_stall_pressure=2.5 psi"]) == 0
+    assert main(base + ["--out", str(tmp_path / "b"), "--set", "pneumatics.supply_stall_pressure=3 psi"]) == 0
+    capsys.readouterr()
+    assert titles == ["smoke\n--set simulation.stop_time=0.05, pneumatics.supply_stall_pressure=2.5 psi",
+                      "smoke\n--set simulation.stop_time=0.05, pneumatics.supply_stall_pressure=3 psi"]
+    assert (tmp_path / "a" / "signals.png").is_file() and (tmp_path / "b" / "signals.png").is_file()
+    many = {"simulation.execution": "in-process", "simulation.stop_time": 0.05, "controller.ff_bias": 1.5,
+            "controller.ff_amplitude": "2 N", "worm_dynamics.friction_model": "coulomb_stribeck_long_name",
+            "worm_dynamics.m1": 0.1}
+    sc = SimpleNamespace(name="smoke", overrides=many)
+    assert analysis.with_changes("t", sc) == "t\n--set simulation.stop_time=0.05, controller.ff_bias=1.5 (+3 more)"
+    assert analysis.changes_text(SimpleNamespace(overrides={k: 1 for k in "abcdefgh"})) == \
+        "--set a=1, b=1, c=1 (+5 more)"
+    long = {f"worm_dynamics.x{i}_start": 0.01 for i in range(3)}   # the third would not fit in 80 characters
+    assert analysis.changes_text(SimpleNamespace(overrides=long)) == \
+        "--set worm_dynamics.x0_start=0.01, worm_dynamics.x1_start=0.01 (+1 more)"
+    assert all(len(analysis.changes_text(SimpleNamespace(overrides=o))) <= analysis.TITLE_CHARS
+               for o in (many, long, {k: 1 for k in "abcdefgh"}))
+    sc.overrides = {"worm_dynamics.friction_model": "x" * 40, "controller.on": True}
+    assert analysis.changes_text(sc) == f"--set worm_dynamics.friction_model={'x' * 21}..., controller.on=true"
+    assert analysis.with_changes("t", SimpleNamespace(overrides={"simulation.execution": "in-process"})) == "t"
+    assert load_scenario(SCENARIOS / "smoke.toml", None, fmu_dir).overrides == {}
+    plt.close("all")
+
+
 def _sweep_scenario(kind="heatmap", title=None):
     plot = {"kind": kind, "x": "controller.protrusion_time", "y": "controller.stance_time", "z": "worm_dynamics.x_cm"}
     if title:

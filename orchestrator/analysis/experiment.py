@@ -51,7 +51,7 @@ import numpy as np
 
 from fmus.common.vartable import PSI
 
-from . import metrics
+from . import metrics, with_changes
 
 ACTUATORS = ("rear", "central", "front")
 PAPER = {
@@ -379,9 +379,9 @@ def plot_pressures(result, scenario, out_dir, summary=None) -> List[Path]:
     if handles:  # below the axes: inside, it would cover the central's plateau
         fig.legend(handles, labels, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"Fig. 8 look-alike: pressure tracking (protrusion "
-                 f"{_param(scenario, 'controller', 'protrusion_time', 1.6):g} s, stance "
-                 f"{_param(scenario, 'controller', 'stance_time', 2.4):g} s)", fontsize=10)
+    fig.suptitle(with_changes(f"Fig. 8 look-alike: pressure tracking (protrusion "
+                              f"{_param(scenario, 'controller', 'protrusion_time', 1.6):g} s, stance "
+                              f"{_param(scenario, 'controller', 'stance_time', 2.4):g} s)", scenario), fontsize=10)
     fig.tight_layout(rect=(0, 0.035, 1, 1))  # room for the legend
     p = out_dir / "fig8_pressures.png"
     fig.savefig(p, dpi=120)
@@ -403,9 +403,9 @@ def plot_displacement(result, scenario, out_dir, summary=None) -> List[Path]:
             label="paper: 0.7 cm/s (52.4 cm in 75 s)")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("displacement [cm]")
-    ax.set_title(f"distance {s['distance_cm']:.1f} cm in {s['duration_s']:.0f} s, "
-                 f"{s['average_speed_cm_s']:.3f} cm/s, stride {s['stride_length_cm']:.2f} cm "
-                 f"(paper 2.79 cm)", fontsize=9)
+    ax.set_title(with_changes(f"distance {s['distance_cm']:.1f} cm in {s['duration_s']:.0f} s, "
+                              f"{s['average_speed_cm_s']:.3f} cm/s, stride {s['stride_length_cm']:.2f} cm "
+                              f"(paper 2.79 cm)", scenario), fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8).set_in_layout(False)  # "best", inside the axes: see orchestrator/analysis/__init__.py
     fig.tight_layout()

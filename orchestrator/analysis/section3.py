@@ -5,6 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import with_changes
+
 PAPER_SPEED_CM_S = 10.52  # Fig. 4(a): 6.31 m/min
 
 
@@ -62,8 +64,9 @@ def plot(result, scenario, out_dir: Path, summary=None):
     a1.grid(alpha=0.3)
     s = summary if summary is not None else summarize(result, scenario)
     law, amp = _setting(scenario)
-    a1.set_title(f"Fig. 4(a) look-alike ({law} friction, A = {amp:g} N): average speed "
-                 f"{s['average_speed_cm_s']:.2f} cm/s (paper {s['paper_speed_cm_s']:.2f} cm/s)", fontsize=10)
+    a1.set_title(with_changes(f"Fig. 4(a) look-alike ({law} friction, A = {amp:g} N): average speed "
+                              f"{s['average_speed_cm_s']:.2f} cm/s (paper {s['paper_speed_cm_s']:.2f} cm/s)",
+                              scenario), fontsize=10)
     a2.plot(t, result["worm_dynamics.v1"], label="$v_1$", lw=0.8)
     a2.plot(t, result["worm_dynamics.v2"], label="$v_2$", lw=0.8, ls="--")
     a2.set_ylabel("velocity [m/s]")

@@ -37,8 +37,11 @@ def groups(result, scenario) -> List[Tuple[str, List[str]]]:
 
 def signals_figure(result, scenario):
     """The figure of ``signals.png``: one axes per unit (y label: the unit the FMUs declare), every
-    recorded signal in the axes of its unit, the legend beside the axes (not over the data)."""
+    recorded signal in the axes of its unit, the legend beside the axes (not over the data); the
+    title is the scenario's name and the run's changes (``--set``)."""
     import matplotlib
+
+    from . import with_changes
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -52,6 +55,7 @@ def signals_figure(result, scenario):
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(with_changes(str(getattr(scenario, "name", "")), scenario), fontsize=10)
     fig.tight_layout()
     return fig
 
