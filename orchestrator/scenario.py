@@ -216,6 +216,45 @@ class Scenario:
         return int(round((self.stop_time - self.start_time) / self.step_size))
 
 
+def extends_chain(path) -> List[Tuple[Path, str]]:
+    """``(file, text)`` of a scenario file and of the files it extends, nearest first (``extends``
+    followed as :func:`_read_toml` follows it); the chain ends at a file that cannot be read or parsed
+    (that error is :func:`load_scenario`'s to give) or that loops back."""
+    chain: List[Tuple[Path, str]] = []
+    p, seen = Path(path), set()
+    while p.resolve() not in seen:
+        seen.add(p.resolve())
+        try:
+            text = _read_text(p)
+            raw = _parse_toml(text)
+        except (ScenarioError, OSError, tomllib.TOMLDecodeError):
+            break
+        chain.append((p, text))
+        if not isinstance(raw.get("extends"), str):
+            break
+        p = (p.resolve().parent / raw["extends"]).resolve()
+    return chain
+
+
+def find_line(path, table: str, key: Optional[str] = None) -> Tuple[object, Optional[int]]:
+    """``(file, line)`` of ``[table] key`` for an error in a scenario loaded from ``path``: the nearest
+    file of its ``extends`` chain that sets the key (its value is the one merged in), else the nearest
+    that opens the table; ``(path, None)`` when none does (or ``path`` is None)."""
+    if path is None:
+        return None, None
+    found = [(p, _Lines(text)) for p, text in extends_chain(path)]
+    if key is not None:
+        for p, lines in found:
+            line = lines.find(table, key)
+            if line:
+                return p, line
+    for p, lines in found:
+        line = lines.find(table)
+        if line:
+            return p, line
+    return path, None
+
+
 # ---------------------------------------------------------------- line finding
 class _Lines:
     """Finds the line of a table or key in the TOML text, for error messages."""

@@ -42,18 +42,12 @@ from .scenario import load_scenario
 
 
 def _at(scenario, table: str, key=None):
-    """(path, line) of ``[table] key`` in the scenario's file, for an error (line None if not found there,
-    e.g. a [sweep] inherited through ``extends``)."""
-    path = scenario.path
-    if path is None:
-        return None, None
-    from .scenario import _Lines
+    """(path, line) of ``[table] key`` for an error: in the scenario's file, or in the file it extends
+    that holds it (a [sweep] inherited through ``extends``); the table's line when the key is in
+    none of them; line None when the table is not either."""
+    from .scenario import find_line
 
-    try:
-        lines = _Lines(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError):
-        return path, None
-    return path, lines.find(table, key) or (lines.find(table) if key is not None else None)
+    return find_line(scenario.path, table, key)
 
 
 def _number(x) -> bool:

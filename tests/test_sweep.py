@@ -138,6 +138,49 @@ def test_sweep_names_are_checked_before_any_point_runs(fmu_dir, tmp_path, extra,
     assert not (tmp_path / "out" / "sweep.csv").exists()
 
 
+def test_an_inherited_sweep_error_names_the_file_that_holds_it_and_its_line(fmu_dir, tmp_path, capsys):
+    """A [sweep] inherited through `extends` (one or two levels): the error names the base file and
+    the line of the key there, as a [sweep] in the file itself does; a key the child sets (the value
+    merged in) is blamed on the child's line; `worm-cosim sweep` prints the same one line."""
+    from orchestrator import ScenarioError
+    from orchestrator.cli import main
+
+    base = (tmp_path / "base.toml").resolve()
+    base.write_text(f'extends = "{SCENARIOS / "fig4a.toml"}"\n[sweep]\nkind = "list"\n[sweep.parameters]\n'
+                    f'"controller.phi" = [0.1, 0.2]\n"controller.ff_freq" = [1.0, 2.0]\n')
+    child = tmp_path / "child.toml"
+    child.write_text('extends = "base.toml"\n[simulation]\nname = "child"\n')
+    grandchild = tmp_path / "sub" / "grandchild.toml"
+    grandchild.parent.mkdir()
+    grandchild.write_text('extends = "../child.toml"\n[simulation]\nstop_time = 1.0\n')
+
+    def blamed(sc):
+        with pytest.raises(ScenarioError) as e:
+            run_sweep(sc, tmp_path / "out", workers=1, fmu_dir=fmu_dir)
+        msg = str(e.value)
+        assert "has no variable 'ff_freq' (did you mean 'ff_frequency'" in msg, msg
+        m = re.match(r"(.+\.toml):(\d+): ", msg)
+        assert m, f"no file:line in {msg!r}"
+        return m.group(1), int(m.group(2))
+    assert blamed(base) == (str(base), 6)   # the file itself, as before
+    assert blamed(child) == (str(base), 6)
+    assert blamed(grandchild) == (str(base), 6)
+    assert '"controller.ff_freq"' in base.read_text().splitlines()[5]
+    assert not (tmp_path / "out" / "sweep.csv").exists()
+    # a key the child sets: the child's line; one it does not: the base's
+    base.write_text("\n".join(base.read_text().splitlines()[:5]) + "\n")   # without ff_freq
+    child.write_text('extends = "base.toml"\n\n[sweep]\nkind = "lhs"\nsamples = 0\n')
+    with pytest.raises(ScenarioError, match=re.escape(f"{child}:5: [sweep] kind = 'lhs' needs samples")):
+        run_sweep(child, tmp_path / "out", workers=1, fmu_dir=fmu_dir)
+    child.write_text('extends = "base.toml"\n[sweep]\nkind = "lhs"\nsamples = 2\n')
+    with pytest.raises(ScenarioError, match=re.escape(f"{base}:5: [sweep.parameters] 'controller.phi': kind = "
+                                                      f"'lhs' needs {{ min, max }}")):
+        run_sweep(child, tmp_path / "out", workers=1, fmu_dir=fmu_dir)
+    assert main(["sweep", str(grandchild), "--out", str(tmp_path / "cli"), "--fmu-dir", str(fmu_dir)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{base}:5: [sweep.parameters] 'controller.phi'" in err[0], err
+
+
 def test_sweep_outputs_plot_keys_and_overrides_are_checked(fmu_dir, tmp_path):
     from orchestrator import ScenarioError
 
