@@ -28,7 +28,6 @@ The machine is shared: read the ratios, not the absolute times.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import shutil
@@ -71,8 +70,9 @@ final = ["worm_dynamics.x_cm", "worm_dynamics.x1", "pneumatics.p_central", "cont
 
 
 def _rows(table: Path):
-    with open(table, newline="") as fh:
-        return {int(r["point"]): r for r in csv.DictReader(fh)}
+    from orchestrator.sweep import read_table
+
+    return {int(r["point"]): r for r in read_table(table)}   # keyed by name, the headers' units dropped
 
 
 def _timed_sweep(sc, out, fmu_dir, batch):

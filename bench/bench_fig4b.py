@@ -13,7 +13,6 @@ the two compute the same thing); then the ratio of wall times is printed (target
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -73,6 +72,7 @@ def main():
 
         build(fmu_dir, log=lambda *a: None)
     from orchestrator.scenario import load_scenario
+    from orchestrator.sweep import read_table
 
     sc = load_scenario(SCENARIO, {"simulation.stop_time": args.stop_time}, fmu_dir)
     par = {}
@@ -110,8 +110,7 @@ def main():
             subprocess.run(cmd + ["--out", tmp], check=True, stdout=subprocess.DEVNULL)
             t_sweep.append(time.perf_counter() - t0)
             summary = json.loads((Path(tmp) / "summary.json").read_text())
-            with open(Path(tmp) / "sweep.csv", newline="") as fh:
-                rows = sorted(csv.DictReader(fh), key=lambda r: int(r["point"]))
+            rows = sorted(read_table(Path(tmp) / "sweep.csv"), key=lambda r: int(r["point"]))  # names, no units
         assert summary["engine"] == "batch" and summary["failed"] == 0, summary
         t_engine.append(summary["wall_time_s"])
         ff = np.array([float(r["controller.ff_frequency"]) for r in rows])

@@ -455,7 +455,9 @@ def make_parser():
                               "  worm-cosim sweep scenarios/fig4b.toml --out results/fig4b --scheduler tcp://scheduler-host:8786\n"
                               "  worm-cosim sweep scenarios/fig4c.toml --out results/fig4c --no-batch   # the FMU binaries\n"
                               "the batch engine runs by default where the sweep is eligible (stderr says which engine runs "
-                              "and why); rerunning into the same --out computes only the points not yet in sweep.csv")
+                              "and why); rerunning into the same --out computes only the points not yet in sweep.csv\n"
+                              "sweep.csv: the swept parameters as the SI numbers the FMUs got, each header with its "
+                              "unit (controller.phi [rad])")
     s.add_argument("scenario")
     s.add_argument("--out", required=True)
     _pool_options(s)

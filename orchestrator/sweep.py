@@ -18,7 +18,9 @@
     z = "worm_dynamics.x1"
 
 Each finished point is appended to ``sweep.csv`` at once (a killed sweep keeps
-them); running the same sweep again into the same folder computes only the
+them): its swept parameters as the SI numbers the FMUs got, its outputs, status,
+error and seconds, each header with the unit the FMU declares (``controller.phi
+[rad]``; :func:`read_table` keys the rows by the bare names); running the same sweep again into the same folder computes only the
 missing points.  A point that fails is recorded with its error and the sweep
 goes on.
 """
@@ -28,6 +30,7 @@ import csv
 import itertools
 import math
 import os
+import re
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -394,11 +397,64 @@ def engine_of(source, overrides=None, fmu_dir=None, batch: Optional[bool] = None
     return (not reason if batch is None else bool(batch) and not reason), reason
 
 
+# ---------------------------------------------------------------- the table's columns
+_UNIT_SUFFIX = re.compile(r" \[[^\]]*\]$")
+
+
+def column_name(header: str) -> str:
+    """The name of a sweep.csv column: its header without the unit (``"controller.phi [rad]"`` ->
+    ``"controller.phi"``); a header without a unit (a table written before units were) is its name."""
+    return _UNIT_SUFFIX.sub("", header)
+
+
+def _unit_of(scenario, target: str) -> Optional[str]:
+    comp, var = target.split(".", 1)
+    if comp == "simulation":
+        return "s" if var in ("stop_time", "step_size", "start_time") else None
+    spec = scenario.components.get(comp)
+    v = spec.info.variables.get(var) if spec is not None else None
+    return v.unit if v is not None and v.unit and not v.choices else None
+
+
+def column_header(scenario, key: str) -> str:
+    """``key`` and the unit the FMU declares for it: ``"controller.phi [rad]"``; a linked key's
+    parameters' units (one if they agree); no unit for names (enumerations, the algorithm), for
+    Booleans and for variables that declare none."""
+    units = list(dict.fromkeys(u for u in (_unit_of(scenario, t.strip()) for t in key.split(",")) if u))
+    return f"{key} [{', '.join(units)}]" if units else key
+
+
+def si_value(scenario, key: str, value):
+    """What the FMU got for the swept ``key`` at a point whose value is ``value`` (as the sweep gives
+    it, e.g. ``"2.5 psi"``): the SI number the scenario loader makes of it (the first parameter of a
+    linked key); an enumeration's name and a Boolean stay as they are; a value the loader refuses
+    (the point fails) is written as given."""
+    from .scenario import _check_parameter, _finite_time
+
+    comp, var = key.split(",")[0].strip().split(".", 1)
+    try:
+        if comp == "simulation":
+            return _finite_time(value, key) if var in ("stop_time", "step_size", "start_time") else value
+        spec = scenario.components[comp]
+        v = spec.info.variables[var]
+        if isinstance(value, bool) or (isinstance(value, str) and value in dict(v.choices or ())):
+            return value
+        return _check_parameter(comp, spec.info, var, value, None, None)
+    except (ScenarioError, ValueError, KeyError):
+        return value
+
+
+def _cell(value) -> str:
+    return repr(value) if isinstance(value, float) else str(value)
+
+
 def _done(table: Path) -> Dict[int, dict]:
+    """The table's finished rows by point, each keyed by column name (units dropped from the headers)."""
     if not table.exists():
         return {}
     with open(table, newline="") as fh:
-        return {int(r["point"]): r for r in csv.DictReader(fh) if r.get("status") == "ok"}
+        rows = ({column_name(k): v for k, v in r.items() if k is not None} for r in csv.DictReader(fh))
+        return {int(r["point"]): r for r in rows if r.get("status") == "ok"}
 
 
 def run_sweep(source, out_dir, workers: Optional[int] = None, overrides=None, fmu_dir=None, progress=None,
@@ -447,13 +503,17 @@ def run_sweep(source, out_dir, workers: Optional[int] = None, overrides=None, fm
                          "identity": parts})
     done = _done(table)
     todo = [(i, p) for i, p in enumerate(points) if i not in done]
-    header = ["point"] + keys + finals + ["status", "error", "seconds"]
-    # keep only the good rows (failed points are retried), atomically: a kill here loses nothing
-    rows = list(done.values())
+    names = ["point"] + keys + finals + ["status", "error", "seconds"]
+    header = ["point"] + [column_header(scenario, k) for k in keys + finals] + ["status", "error", "seconds"]
+    # keep only the good rows (failed points are retried), atomically: a kill here loses nothing; their
+    # parameters written as SI numbers from the points (a table of an older version holds them as typed)
+    rows = [[r.get(n, "") for n in names] for r in done.values()]
+    for row, i in zip(rows, done):
+        row[1:1 + len(keys)] = [_cell(si_value(scenario, k, points[i][k])) for k in keys]
 
     def fill(fh):
-        w = csv.DictWriter(fh, header, extrasaction="ignore")
-        w.writeheader()
+        w = csv.writer(fh)
+        w.writerow(header)
         w.writerows(rows)
 
     write_atomic(table, fill)
@@ -484,7 +544,7 @@ def _run_points(scenario, out, table, keys, points, finals, done, todo, workers,
             nonlocal failed
             index, values, error, secs = r
             p = points[index]
-            row = [index] + [p[k] for k in keys]
+            row = [index] + [_cell(si_value(scenario, k, p[k])) for k in keys]
             if values is None:
                 failed += 1
                 row += [""] * len(finals) + ["failed", error, f"{secs:.3f}"]
@@ -610,8 +670,9 @@ class _stop_on_signals:
 
 
 def read_table(table: Path):
+    """sweep.csv's rows, each keyed by column name (the headers' units dropped: ``"controller.phi"``)."""
     with open(table, newline="") as fh:
-        rows = [r for r in csv.DictReader(fh)]
+        rows = [{column_name(k): v for k, v in r.items()} for r in csv.DictReader(fh)]
     return rows
 
 

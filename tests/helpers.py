@@ -1,7 +1,6 @@
 """Small Python components for tests: stand-ins that follow the master's Component protocol."""
 from __future__ import annotations
 
-import csv
 import math
 import random
 
@@ -90,6 +89,7 @@ class FailAt(Component):
 
 
 def sweep_rows(path):
-    """A sweep table as {point index: row}."""
-    with open(path, newline="") as fh:
-        return {int(r["point"]): r for r in csv.DictReader(fh)}
+    """A sweep table as {point index: row}, each row keyed by column name (the headers' units dropped)."""
+    from orchestrator.sweep import read_table
+
+    return {int(r["point"]): r for r in read_table(path)}

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from orchestrator.sweep import run_sweep
+from orchestrator.sweep import column_name, run_sweep
 from tests.conftest import ROOT, SCENARIOS
 from tests.helpers import sweep_rows as table
 
@@ -136,6 +136,76 @@ def test_sweep_names_are_checked_before_any_point_runs(fmu_dir, tmp_path, extra,
     with pytest.raises(ScenarioError, match=re.escape(message)):
         run_sweep(sc, tmp_path / "out", workers=1, fmu_dir=fmu_dir)
     assert not (tmp_path / "out" / "sweep.csv").exists()
+
+
+TYPED = f'''extends = "{SCENARIOS / 'fig4a.toml'}"
+[sweep]
+kind = "list"
+[sweep.parameters]
+"controller.phi" = ["0.4 pi rad", 1, "90 deg"]
+"worm_dynamics.friction_model" = ["paper", "coulomb", "paper"]
+"simulation.stop_time" = ["200 ms", 0.3, 0.25]
+"worm_dynamics.m1,worm_dynamics.m2" = ["100 g", 0.2, 0.15]
+[sweep.outputs]
+final = ["worm_dynamics.x1"]
+[sweep.plot]
+kind = "curve"
+x = "controller.phi"
+z = "worm_dynamics.x1"
+group = "worm_dynamics.friction_model"
+'''
+
+
+def test_sweep_csv_holds_the_si_numbers_the_fmus_got_with_units_in_the_header(fmu_dir, tmp_path):
+    """Values typed with units ("0.4 pi rad", "200 ms", "100 g") are written as the SI numbers the
+    scenario loader gives the FMU (repr: exact), an Integer typed 1 for a Real as 1.0; the unit each
+    FMU declares is in the column's header, none for an enumeration's name (kept as a name); the plot
+    and the analysis compute with the columns. An OLD table (bare headers, values as typed) resumes:
+    its rows are reused, not recomputed, and rewritten with SI numbers and the units."""
+    import csv
+    import math
+
+    from orchestrator.scenario import load_scenario
+    from orchestrator.sweep import _overrides, points_of
+
+    sc = tmp_path / "typed.toml"
+    sc.write_text(TYPED)
+    out = tmp_path / "out"
+    run_sweep(sc, out, workers=1, fmu_dir=fmu_dir)
+    with open(out / "sweep.csv", newline="") as fh:
+        lines = list(csv.reader(fh))
+    assert lines[0] == ["point", "controller.phi [rad]", "worm_dynamics.friction_model", "simulation.stop_time [s]",
+                        "worm_dynamics.m1,worm_dynamics.m2 [kg]", "worm_dynamics.x1 [m]", "status", "error", "seconds"]
+    cells = [r[1:5] for r in lines[1:]]
+    assert cells == [[repr(0.4 * math.pi), "paper", "0.2", "0.1"], ["1.0", "coulomb", "0.3", "0.2"],
+                     [repr(90 * math.pi / 180), "paper", "0.25", "0.15"]], cells
+    # each is what the loader (one source of the conversion) gives the FMU at that point
+    scenario = load_scenario(sc, fmu_dir=fmu_dir)
+    _, points = points_of(scenario)
+    for row, p in zip(lines[1:], points):
+        got = load_scenario(sc, _overrides(p), fmu_dir)
+        assert float(row[1]) == got.components["controller"].parameters["phi"]
+        assert float(row[3]) == got.stop_time
+        assert float(row[4]) == got.components["worm_dynamics"].parameters["m1"] == \
+            got.components["worm_dynamics"].parameters["m2"]
+    s = json.loads((out / "summary.json").read_text())
+    assert "plot_error" not in s and "analysis_error" not in s and s["plots"], s   # computed with the columns
+    assert set(s["groups"]) == {"paper", "coulomb"}
+    done = table(out / "sweep.csv")
+    # the same sweep's table as the version before wrote it: bare names, the values as typed
+    typed = [["0.4 pi rad", "paper", "200 ms", "100 g"], ["1", "coulomb", "0.3", "0.2"]]
+    old = [[column_name(h) for h in lines[0]]] + [[r[0]] + t + r[5:] for r, t in zip(lines[1:3], typed)]
+    with open(out / "sweep.csv", "w", newline="") as fh:
+        csv.writer(fh).writerows(old)   # point 2 not finished
+    run_sweep(sc, out, workers=1, fmu_dir=fmu_dir)
+    s = json.loads((out / "summary.json").read_text())
+    assert (s["computed"], s["reused"], s["failed"]) == (1, 2, 0) and "plot_error" not in s, s
+    with open(out / "sweep.csv", newline="") as fh:
+        again = list(csv.reader(fh))
+    assert again[0] == lines[0]
+    assert sorted(r[:6] for r in again[1:]) == [r[:6] for r in lines[1:]]   # the same numbers, SI
+    assert {i: r["worm_dynamics.x1"] for i, r in table(out / "sweep.csv").items()} == \
+        {i: r["worm_dynamics.x1"] for i, r in done.items()}
 
 
 def test_an_inherited_sweep_error_names_the_file_that_holds_it_and_its_line(fmu_dir, tmp_path, capsys):

@@ -147,7 +147,7 @@ def sweep_figure(rows, scenario):
         for g, pts in groups.items():
             pts.sort()
             ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=3,
-                    label=glabels.get(g, f"{gkey} = {g}" if gkey else None))
+                    label=_group_label(glabels, g) or (f"{gkey} = {g}" if gkey else None))
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_xlabel(labels.get("x", spec["x"]))
         ax.set_ylabel(labels.get("z", spec["z"]))
@@ -157,6 +157,24 @@ def sweep_figure(rows, scenario):
     ax.set_title("\n".join(textwrap.wrap(title_of(spec, rows, scenario), 64)), fontsize=10)  # wrapped, not clipped
     fig.tight_layout()
     return fig
+
+
+def _group_label(glabels, g: str):
+    """``[sweep.plot] group_labels`` entry of group ``g`` (a sweep.csv cell): by its text, else by its
+    number (the table holds SI numbers, ``1.0``, where the labels may say ``"1"``); None if none."""
+    if g in glabels:
+        return glabels[g]
+    try:
+        v = float(g)
+    except ValueError:
+        return None
+    for k, label in glabels.items():
+        try:
+            if float(k) == v:
+                return label
+        except ValueError:
+            continue
+    return None
 
 
 def _d(v):
