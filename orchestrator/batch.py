@@ -389,6 +389,7 @@ def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], 
         P._open_fractions = PWMPerPoint(P, plants)
     coulomb = B.friction_model == COULOMB
     body_kernel = batch_kernels.body() if coulomb else None  # the coulomb step in C, if it can be
+    events_kernel = batch_kernels.body_events() if coulomb else None  # and its event steps
     models = {"controller": C, "pneumatics": P, "worm_dynamics": B}
     feeds = {c: [] for c in _CLOSED_ORDER}
     for src, dst in CONNECTIONS:
@@ -408,7 +409,7 @@ def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], 
     if rec is not None:
         rec(0, t0)
     with quiet_numpy():
-        _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb, body_kernel, rec, every)
+        _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb, body_kernel, rec, every, events_kernel)
     out = {}
     for f in finals:
         comp, var = f.split(".", 1)
@@ -447,7 +448,8 @@ def _recording(models, feeds, feed, record: Sequence[str], k: int, n_steps: int,
     return (feed_and_keep if kept else feed), rec, data
 
 
-def _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb, body_kernel=None, rec=None, every=1):
+def _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb, body_kernel=None, rec=None, every=1,
+          events_kernel=None):
     plant_per_point = None
     for n in range(n_steps):
         t = t0 + n * h
@@ -461,7 +463,7 @@ def _loop(C, P, B, plants, bodies, feed, h, n_steps, t0, coulomb, body_kernel=No
             plant_per_point.step(t, h)
         feed("worm_dynamics")
         if coulomb:
-            body_step_coulomb(B, bodies, t, h, body_kernel)
+            body_step_coulomb(B, bodies, t, h, body_kernel, events_kernel)
         else:
             B.step(t, h)
         if rec is not None and (n + 1) % every == 0:  # after the whole Gauss-Seidel step, as the Master

@@ -5,7 +5,9 @@ ways inside a step in a way the elementwise code does not follow (a stick-slip e
 Coulomb step: its root finding and mode changes), the step of just those points is redone by the
 same model's scalar code, on a scalar model object of that point (set up exactly as its FMU), from
 the point's state at the start of the step; the result is written back into the arrays.  So every
-element equals its scalar run bit for bit.
+element equals its scalar run bit for bit.  The two-mass body's event steps have a C form of their
+own (``orchestrator/pair_events.py``, checked against the scalar loop before it is used): then only
+the steps it does not spell out (long steps, more than 256 events) go point by point.
 """
 from __future__ import annotations
 
@@ -25,21 +27,30 @@ def _full(value, k: int, dtype=float) -> np.ndarray:
     return np.array(np.broadcast_to(np.asarray(value, dtype=dtype), (k,)))
 
 
-def body_step_coulomb(body, scalars: List, t: float, h: float, kernel=None) -> int:
+def body_step_coulomb(body, scalars: List, t: float, h: float, kernel=None, events_kernel=None) -> int:
     """One coulomb step of a stacked two-mass ``WormDynamics``: ``_coulomb_pair`` on the points' arrays,
     through ``kernel`` (its C form, ``orchestrator/batch_kernels.py: body()``) or, without one, its
-    numpy form; then the points where an event falls inside the step by the scalar event loop.
-    Returns the number of those points."""
+    numpy form; then the points where an event falls inside the step: all of them in one call of
+    ``events_kernel`` (the C form of ``orchestrator/pair_events.py: pair_events``, ``batch_kernels.
+    body_events()``) if given, and those it leaves (``fallback``) or all of them without it by the
+    scalar event loop, each on its own scalar body.  Returns the number of points the scalar loop stepped."""
     k = len(scalars)
-    x0 = [getattr(body, n) for n in _BODY_STATE]
-    out = (kernel or _coulomb_pair)(*body.coulomb_pair_arguments(h))
+    args = body.coulomb_pair_arguments(h)
+    x0 = args[:4]
+    out = (kernel or _coulomb_pair)(*args)
     y = [_column(v, k) for v in out[:4]]
-    body.x1, body.v1, body.x2, body.v2 = y
     contact = [_column(v, k) for v in out[5:9]]
-    body.f1, body.f2, body.stuck1, body.stuck2 = contact
     x_cm, elongation = _column(out[9], k), _column(out[10], k)
-    body.x_cm, body.elongation = x_cm, elongation
     idx = np.flatnonzero(_column(out[4], k))
+    if len(idx) and events_kernel is not None:
+        sub = [v[idx] if type(v) is np.ndarray else v for v in args[:18]] + [v[idx] for v in y]
+        ev = events_kernel(*sub)
+        for arr, got in zip(y + contact + [x_cm, elongation], ev[:10]):
+            arr[idx] = got
+        idx = idx[ev[11] != 0.0]  # the steps it does not spell out: the scalar loop's
+    body.x1, body.v1, body.x2, body.v2 = y
+    body.f1, body.f2, body.stuck1, body.stuck2 = contact
+    body.x_cm, body.elongation = x_cm, elongation
     for j in idx.tolist():
         s = scalars[j]
         for n, v in zip(_BODY_STATE, x0):

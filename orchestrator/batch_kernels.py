@@ -17,8 +17,10 @@ path, for comparisons; 1/on/true/yes or unset keep them on, any other value warn
 (``fmus.worm_dynamics.model._coulomb_pair``: the segment in the modes at the step's start, its event
 flags, the contact outputs, x_cm and elongation, about 80 numpy calls a step on arrays) or None
 (``body_reason()`` says why; the same switch).  ``orchestrator/batch_events.py: body_step_coulomb``
-calls it once a step.  ``controller()`` gives the C form of ``_pid_gait`` that
-``Controller._compute`` calls on arrays, or None (``controller_reason()``; the same switch).
+calls it once a step, and ``body_events()`` (the C form of ``orchestrator/pair_events.py: pair_events``,
+the step of the points with a stick-slip event inside it, checked against the FMU's
+``_step_coulomb`` on a stick-slip run before it is used) once a step with events.  ``controller()``
+gives the C form of ``_pid_gait`` that ``Controller._compute`` calls on arrays, or None (``controller_reason()``; the same switch).
 Compiled once per process; the libraries are cached on disk like ``vector_libm``'s.
 """
 from __future__ import annotations
@@ -54,6 +56,7 @@ def _off_reason() -> str:
 _plant = None       # the plant's hooks once made
 _body = None        # (the C form of _coulomb_pair or None, why not) once made
 _controller = None  # (the C form of _pid_gait or None, why not) once made
+_events = None      # (the C form of pair_events or None, why not) once made and checked
 _reason = ""
 
 
@@ -135,6 +138,94 @@ def body_reason() -> str:
     return _single_reason("_body")
 
 
+def body_events():
+    """The C form of ``orchestrator.pair_events.pair_events`` (the two-mass body's coulomb step with its
+    stick-slip events) once it gave ``WormDynamics._step_coulomb``'s bits on every event step of a
+    stick-slip run (``_check_events``), or None (see ``body_events_reason()``; the same switch)."""
+    global _events
+    if off():
+        return None
+    if _events is None:
+        from orchestrator import pair_events
+
+        kernel, why = _compile(pair_events.pair_events, ())
+        if kernel is not None:
+            why = _check_events(kernel)
+            kernel = None if why else kernel
+        _events = (kernel, why)
+    return _events[0]
+
+
+def body_events_reason() -> str:
+    """Why ``body_events()`` gives no C form ('' if it does)."""
+    return _single_reason("_events")
+
+
+#: the body of the check's stick-slip run: unequal masses, the surface map's boundary crossed
+_CHECK_BODY = dict(m1=0.18, m2=0.25, k=452.0, c=5.0, friction_model=0, surface_boundary=-0.004,
+                   surface_scale_0=1.0, surface_scale_1=0.4)
+
+
+def _event_steps(count: int = 32, h: float = 1e-3):
+    """The first ``count`` coulomb steps with an event inside them of two runs of a two-mass body: one
+    driven as a crawler (the actuator's force a lifted sine, the feet's friction switching out of
+    phase: the rear foot stops and breaks away inside steps, the front one stops), one with the rear
+    foot sliding back and forth on a slippery ground while the front one holds (it breaks away and
+    stops inside steps); per step the arguments of ``pair_events`` and what ``_step_coulomb`` and
+    ``_outputs`` give (~0.1 s)."""
+    import math
+
+    from fmus.worm_dynamics.model import WormDynamics, _coulomb_pair
+
+    def crawl(t):
+        s, later = math.sin(4.0 * math.pi * t), math.sin(4.0 * math.pi * (t - 0.1))
+        return 7.0 * (1.0 + s) - 2.0, 1.0 if s > 0.0 else 0.1, 1.0 if later < 0.0 else 0.1
+
+    def shuffle(t):
+        return 10.0 * math.sin(6.0 * math.pi * t), 0.1, 0.5
+
+    steps = []
+    for drive in (crawl, shuffle):
+        body = WormDynamics()
+        body.__dict__.update(_CHECK_BODY)
+        body.initialize(0.0)
+        found = 0
+        for n in range(50000):
+            t = n * h
+            body.f_a, body.mu1, body.mu2 = drive(t)
+            args, events = body.coulomb_pair_arguments(h), body.events
+            body._step_coulomb(h)
+            if body.events > events:  # an event inside the step (so _coulomb_pair flags it)
+                body._outputs()
+                first = _coulomb_pair.float_form(*args)
+                steps.append((args[:18] + tuple(first[:4]), (body.x1, body.v1, body.x2, body.v2, body.f1, body.f2,
+                                                             body.stuck1, body.stuck2, body.x_cm, body.elongation)))
+                found += 1
+                if found == count:
+                    break
+    return steps
+
+
+def _check_events(kernel) -> str:
+    """'' if ``kernel`` gives ``_step_coulomb``'s bits (or says ``fallback``) on every step of
+    ``_event_steps()``, all in one call, else where it differs."""
+    import numpy as np
+
+    steps = _event_steps()
+    got = kernel(*[np.array(col) for col in zip(*[a for a, _ in steps])])
+    names = ("x1", "v1", "x2", "v2", "f1", "f2", "stuck1", "stuck2", "x_cm", "elongation")
+    for j, (_, want) in enumerate(steps):
+        if got[11][j]:
+            continue
+        for name, col, w in zip(names, got, want):
+            if float(col[j]).hex() != float(w).hex():
+                return (f"the C form of pair_events gives {name} = {float(col[j])!r} on event step {j} of the check's "
+                        f"stick-slip run, WormDynamics._step_coulomb {float(w)!r}")
+    if all(got[11]):
+        return "the C form of pair_events leaves every event step of the check's stick-slip run to the scalar loop"
+    return ""
+
+
 def reason() -> str:
     """Why ``plant()`` gave no C forms ('' if it did or was not asked yet)."""
     return _reason
@@ -154,6 +245,8 @@ def what_runs(coulomb: bool = True) -> str:
         return text + f", not the C forms ({slow[0][1]})"
     for n, why in slow:
         text += f", {n} functions in numpy ({why})"
+    if coulomb and body() is not None and body_events() is None:
+        text += f", the body's event steps point by point ({body_events_reason()})"
     return text
 
 
@@ -163,8 +256,11 @@ def path() -> str:
 
 
 def body_path() -> str:
-    """How the batch engine steps the coulomb body here: 'C form' or 'numpy: <why>'."""
-    return "C form" if body() is not None else f"numpy: {body_reason()}"
+    """How the batch engine steps the coulomb body here: 'C form' (its event steps too), 'C form, its
+    event steps point by point: <why>' or 'numpy: <why>'."""
+    if body() is None:
+        return f"numpy: {body_reason()}"
+    return "C form" if body_events() is not None else f"C form, its event steps point by point: {body_events_reason()}"
 
 
 def controller_path() -> str:

@@ -147,19 +147,23 @@ def _bodies(n, **params):
 
 
 def _body_kernel(path):
-    """The coulomb body step's kernel of the batch for ``path``: its C form, or None (numpy)."""
+    """The coulomb body step's kernels of the batch for ``path``: (its C form, or None: numpy; the C
+    form of its event steps, or None: the scalar loop)."""
     from orchestrator import batch_kernels
 
     if path == "numpy":
-        return None
-    return c_form_or_skip(batch_kernels.body(), batch_kernels.body_reason())
+        return None, None
+    kernel = c_form_or_skip(batch_kernels.body(), batch_kernels.body_reason())
+    if path == "C form":
+        return kernel, None
+    return kernel, c_form_or_skip(batch_kernels.body_events(), batch_kernels.body_events_reason())
 
 
-@pytest.mark.parametrize("path", ["C form", "numpy"])
+@pytest.mark.parametrize("path", ["C forms with the event steps", "C form", "numpy"])
 def test_coulomb_body_on_arrays_equals_each_scalar_body_through_stick_slip_and_a_surface_map(path):
     from orchestrator.batch_events import body_step_coulomb
 
-    kernel = _body_kernel(path)
+    kernel, events_kernel = _body_kernel(path)
 
     params = dict(m1=0.18, m2=0.18, k=452.0, c=5.0, friction_model=0, surface_boundary=-0.004,
                   surface_scale_0=1.0, surface_scale_1=0.4)
@@ -177,21 +181,25 @@ def test_coulomb_body_on_arrays_equals_each_scalar_body_through_stick_slip_and_a
             b.f_a, b.mu1, b.mu2 = float(fa[j]), float(mu1[j]), float(mu2[j])
             b.step(t, H)
         batch.f_a, batch.mu1, batch.mu2 = fa, mu1, mu2
-        fallbacks += body_step_coulomb(batch, twins, t, H, kernel)
+        fallbacks += body_step_coulomb(batch, twins, t, H, kernel, events_kernel)
         for name in ("x1", "v1", "x2", "v2", "f1", "f2", "stuck1", "stuck2", "x_cm", "elongation"):
             got = np.broadcast_to(getattr(batch, name), (len(amp),)).tolist()
             assert got == [getattr(b, name) for b in scalars], (n, name)
-    assert 0 < fallbacks < 6000 * len(amp) // 20  # events happen, and are rare
+    if events_kernel is None:
+        assert 0 < fallbacks < 6000 * len(amp) // 20  # events happen, and are rare
+    else:
+        assert fallbacks == 0  # the event steps' C form spells out every one of these
     assert len({b.x1 for b in scalars}) == len(amp) and min(b.x1 for b in scalars) < -0.004  # crosses the boundary
     assert sum(b.stuck1 for b in scalars) > 0 and sum(b.events for b in scalars) > 50
 
 
-@pytest.mark.parametrize("path", ["C form", "numpy"])
+@pytest.mark.parametrize("path", ["C forms with the event steps", "C form", "numpy"])
 def test_coulomb_body_steps_long_enough_to_look_inside_go_to_the_scalar_event_loop(path):
-    """omega h > 0.2 (here ~1.8): ``_coulomb_pair`` flags every point, and each takes the scalar step."""
+    """omega h > 0.2 (here ~1.8): ``_coulomb_pair`` flags every point, and each takes the scalar step
+    (the event steps' C form too leaves them to it)."""
     from orchestrator.batch_events import body_step_coulomb
 
-    kernel = _body_kernel(path)
+    kernel, events_kernel = _body_kernel(path)
     h, fa = 0.02, [19.0, 5.0, 0.0]
     scalars, twins = _bodies(3, friction_model=0), _bodies(3, friction_model=0)
     batch = stack(_bodies(3, friction_model=0))
@@ -201,7 +209,7 @@ def test_coulomb_body_steps_long_enough_to_look_inside_go_to_the_scalar_event_lo
             b.f_a, b.mu1, b.mu2 = fa[j], mu1[j], 1.1 - mu1[j]
             b.step(n * h, h)
         batch.f_a, batch.mu1, batch.mu2 = np.array(fa), np.array(mu1), 1.1 - np.array(mu1)
-        assert body_step_coulomb(batch, twins, n * h, h, kernel) == 3
+        assert body_step_coulomb(batch, twins, n * h, h, kernel, events_kernel) == 3
         for name in ("x1", "v1", "x2", "v2", "f1", "f2", "stuck1", "stuck2", "x_cm", "elongation"):
             assert np.broadcast_to(getattr(batch, name), (3,)).tolist() == [getattr(b, name) for b in scalars], (n, name)
     assert len({b.x1 for b in scalars}) == 3
@@ -276,21 +284,26 @@ def test_closed_loop_batch_sweep_equals_the_fmu_binaries_point_for_point(fmu_dir
 
 
 def test_closed_loop_batch_steps_the_body_through_its_c_form_once_a_step(fmu_dir, tmp_path, monkeypatch):
-    """The batch takes the C form of ``_coulomb_pair`` (a spy counts its calls), and its points still
-    equal the FMU binaries; with WORM_BATCH_C=0 it takes none."""
+    """The batch takes the C form of ``_coulomb_pair`` and that of its event steps (spies count their
+    calls), and its points still equal the FMU binaries; with WORM_BATCH_C=0 it takes none."""
     from orchestrator import batch_kernels
     from orchestrator.batch import run_batch
     from orchestrator.sweep import run_sweep
     from tests.helpers import sweep_rows
 
-    kernel = _body_kernel("C form")
-    calls = []
+    kernel, events_kernel = _body_kernel("C forms with the event steps")
+    calls, event_points = [], []
 
     def spy(*args):
         calls.append(len(args))
         return kernel(*args)
 
+    def events_spy(*args):
+        event_points.append(len(args[0]))
+        return events_kernel(*args)
+
     monkeypatch.setattr(batch_kernels, "body", lambda: spy)
+    monkeypatch.setattr(batch_kernels, "body_events", lambda: events_spy)
     sc = _closed_loop_sweep(tmp_path, SURFACE, stop_time=1.0)
     fmu = sweep_rows(run_sweep(sc, tmp_path / "fmu", workers=1, fmu_dir=fmu_dir, batch=False))
     pts = [{"controller.protrusion_time": pt, "controller.stance_time": st,
@@ -298,11 +311,13 @@ def test_closed_loop_batch_steps_the_body_through_its_c_form_once_a_step(fmu_dir
            for pt, st, pc in ((1.6, 2.4, "3 psi"), (0.35, 0.5, "2.6 psi"), (0.5, 0.45, "3.2 psi"), (0.25, 0.6, "3 psi"))]
     got = run_batch(sc, pts, list(FINALS), None, fmu_dir)
     assert len(calls) == 1000 and set(calls) == {18 + 4 * 28}  # one call a step, every argument
+    assert 0 < len(event_points) < 1000  # the steps with events (of the points that have one)
     for i, row in enumerate(got):
         assert {c: repr(row[c]) for c in FINALS} == {c: fmu[i][c] for c in FINALS}, i
     monkeypatch.undo()
     monkeypatch.setenv(batch_kernels.ENV, "0")
     assert batch_kernels.body() is None and batch_kernels.body_path() == "numpy: WORM_BATCH_C=0"
+    assert batch_kernels.body_events() is None
 
 
 def test_eligible_says_what_is_covered_and_refuses_the_rest_with_the_reason(fmu_dir, tmp_path):
