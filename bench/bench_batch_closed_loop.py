@@ -13,8 +13,8 @@ both through ``run_sweep`` in this process (what the CLI calls), the same points
 are checked equal bit for bit.  ``--scale K1,K2,...`` then times the batch engine alone at other
 batch sizes on a shorter run (``--scale-stop-time``), per point-step, against the binary path's per
 point-step cost measured above: the batch size at which the ratio reaches 10x.  ``--split`` times the
-batch step's stages (controller, plant and its carrier, body and its event steps) around their calls,
-per step, over ``--points`` points of ``--stop-time`` s.  ``--profile`` prints
+batch step's stages (controller, plant and its carrier, body and its event steps, in C or point by
+point) around their calls, per step, over ``--points`` points of ``--stop-time`` s.  ``--profile`` prints
 where the batch step's time goes (cProfile, top functions).  ``--base DIR`` (a checkout of other code,
 e.g. ``git worktree add /tmp/base <commit>``) times the batch engine alone of DIR and of this checkout
 on the same ``--points`` for ``--scale-stop-time`` s, alternately in fresh processes (``--repeat``
@@ -145,6 +145,24 @@ def split(n, stop_time, pwm):
     wrap(PWMPerPoint, "__call__", "  the carrier, point by point")
     wrap(ob, "body_step_coulomb", "body (with its events)")
     wrap(WormDynamics, "_step_coulomb", "  events, point by point")
+    import orchestrator.batch_kernels as bk
+
+    made = bk.body_events
+
+    def timed_events():  # the event steps' C form, timed around each call
+        kernel = made()
+        if kernel is None:
+            return None
+
+        def timed(*a):
+            t = time.perf_counter()
+            try:
+                return kernel(*a)
+            finally:
+                acc["  events in C"] = acc.get("  events in C", 0.0) + time.perf_counter() - t
+        return timed
+    bk.body_events = timed_events
+    undo.append((bk, "body_events", made))
     try:
         per_step = _batch_alone(n, stop_time, pwm)
     finally:
