@@ -13,8 +13,8 @@ both through ``run_sweep`` in this process (what the CLI calls), the same points
 are checked equal bit for bit.  ``--scale K1,K2,...`` then times the batch engine alone at other
 batch sizes on a shorter run (``--scale-stop-time``), per point-step, against the binary path's per
 point-step cost measured above: the batch size at which the ratio reaches 10x.  ``--split`` times the
-batch step's stages (controller, plant and its carrier, body and its event steps) around their calls,
-per step, over ``--points`` points of ``--stop-time`` s.  ``--profile`` prints
+batch step's stages (controller, plant with the resolved carrier inside its substeps' C call, body
+and its event steps) around their calls, per step, over ``--points`` points of ``--stop-time`` s.  ``--profile`` prints
 where the batch step's time goes (cProfile, top functions).  ``--base DIR`` (a checkout of other code,
 e.g. ``git worktree add /tmp/base <commit>``) times the batch engine alone of DIR and of this checkout
 on the same ``--points`` for ``--scale-stop-time`` s, alternately in fresh processes (``--repeat``
@@ -123,7 +123,6 @@ def split(n, stop_time, pwm):
     from fmus.controller.model import Controller
     from fmus.pneumatics.model import Pneumatics
     from fmus.worm_dynamics.model import WormDynamics
-    from orchestrator.batch_events import PWMPerPoint
 
     acc = {}
     undo = []
@@ -142,7 +141,6 @@ def split(n, stop_time, pwm):
 
     wrap(Controller, "step", "controller")
     wrap(Pneumatics, "_step", "plant (with the carrier)")
-    wrap(PWMPerPoint, "__call__", "  the carrier, point by point")
     wrap(ob, "body_step_coulomb", "body (with its events)")
     wrap(WormDynamics, "_step_coulomb", "  events, point by point")
     try:
@@ -222,7 +220,7 @@ def main():
     ap.add_argument("--pwm", choices=("averaged", "resolved"), default="resolved")
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--split", action="store_true",
-                    help="time the batch step's stages (controller, plant, carrier, body, events) alone")
+                    help="time the batch step's stages (controller, plant, body, events) alone")
     ap.add_argument("--base", default=None, help="compare the batch engine alone with the checkout at this path")
     ap.add_argument("--repeat", type=int, default=3, help="runs per engine with --base (default 3)")
     ap.add_argument("--numpy", action="store_true",

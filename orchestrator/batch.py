@@ -13,8 +13,9 @@ It covers, Gauss-Seidel in the order shown, the time grid the same for all point
 * the closed loop of the experiment: ``controller`` (``pid_gait``) -> ``pneumatics`` (averaged or
   resolved PWM) -> ``worm_dynamics`` (``coulomb`` or ``paper``, surface maps included), wired as
   ``orchestrator.monolithic.CONNECTIONS``.  Stick-slip events inside a step are solved point by
-  point by the scalar event loop, and so are the resolved carrier's open intervals (each point's
-  coils); Newton solves and PWM-averaging branches run per element.
+  point by the scalar event loop; Newton solves, PWM-averaging branches and the resolved carrier (each
+  point's coils and its two latest open intervals per valve, part of the plant's state) run per
+  element.
 
 The closed loop can also record signals (``run_scenarios(..., record=True)``, ``run_batch(...,
 record=[...])``): the scenario's ``[record]`` columns at the Master's rows into one preallocated
@@ -37,13 +38,12 @@ import numpy as np
 from fmus.common.elementwise import quiet_numpy
 from fmus.controller.model import FEEDFORWARD, PID_GAIT, SOURCE, Controller
 from fmus.controller.variables import TABLE as CONTROLLER
-from fmus.pneumatics.model import RESOLVED
 from fmus.pneumatics.variables import TABLE as PNEUMATICS
 from fmus.worm_dynamics.model import COULOMB, PAPER, WormDynamics
 from fmus.worm_dynamics.variables import TABLE as BODY
 
 from . import batch_kernels
-from .batch_events import PneumaticsPerPoint, PWMPerPoint, body_step_coulomb
+from .batch_events import PneumaticsPerPoint, body_step_coulomb
 from .batch_stack import stack
 from .errors import ScenarioError
 from .monolithic import CONNECTIONS, make_model
@@ -384,9 +384,8 @@ def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], 
     P._y = [_full(v, k) for v in P._y]
     P._p = [_full(v, k) for v in P._p]
     P._vbase[1], P._e, P._z = _full(P._vbase[1], k), _full(P._e, k), [_full(v, k) for v in P._z]
+    P._carrier = [_full(v, k) for v in P._carrier]  # the resolved carrier's slots (next_k as a float)
     P.__dict__.update(batch_kernels.plant())  # the substeps and the step's end in C, if they can be
-    if P.pwm_mode == RESOLVED:  # each point's carrier and coils on its own scalar plant
-        P._open_fractions = PWMPerPoint(P, plants)
     coulomb = B.friction_model == COULOMB
     body_kernel = batch_kernels.body() if coulomb else None  # the coulomb step in C, if it can be
     models = {"controller": C, "pneumatics": P, "worm_dynamics": B}

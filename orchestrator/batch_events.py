@@ -69,7 +69,7 @@ def _elem(value, j: int) -> float:
 
 # the pneumatic plant's state between steps (everything ``Pneumatics.step`` reads and writes but its
 # parameters and caches) and its inputs
-PNEUMATIC_STATE = ("_y", "_p", "_vbase", "_e", "_z", "_pumped", "_sample_count")  # the PWM state: PWMPerPoint
+PNEUMATIC_STATE = ("_y", "_p", "_vbase", "_e", "_z", "_pumped", "_sample_count", "_carrier")
 PNEUMATIC_INPUTS = ("duty_rear", "duty_central", "duty_front", "elongation")
 
 
@@ -86,6 +86,7 @@ class PneumaticsPerPoint:
                 s._n_for(h, lam_static)
             for name in PNEUMATIC_STATE:
                 setattr(s, name, element(getattr(stacked, name), j))
+            s._carrier[0] = int(s._carrier[0])  # next_k: a float in the arrays, an int in the FMU (same products)
 
     def step(self, t: float, h: float) -> None:
         from fmus.pneumatics.variables import TABLE
@@ -98,27 +99,6 @@ class PneumaticsPerPoint:
         for v in TABLE:
             if v.causality == "output":
                 setattr(p, v.name, np.array([getattr(s, v.name) for s in self.scalars]))
-
-
-class PWMPerPoint:
-    """Resolved PWM: each point's carrier and valve coils run on its own scalar plant object (the
-    open intervals and coil currents differ from point to point); installed as the stacked plant's
-    ``_open_fractions``, it returns each valve's open fraction of a substep as an array over the
-    points, from the very scalar code the FMU runs (``Pneumatics._open_fractions``)."""
-
-    def __init__(self, stacked, scalars):
-        self.stacked, self.scalars = stacked, scalars
-
-    def __call__(self, t0: float, t1: float):
-        p = self.stacked
-        k = len(self.scalars)
-        cols = [d.astype(float, copy=False).tolist() if isinstance(d, np.ndarray) else [float(d)] * k
-                for d in (p.duty_rear, p.duty_central, p.duty_front)]
-        fractions = []
-        for s, dr, dc, df in zip(self.scalars, *cols):
-            s.duty_rear, s.duty_central, s.duty_front = dr, dc, df
-            fractions.append(s._open_fractions(t0, t1))
-        return [np.array(col) for col in zip(*fractions)]
 
 
 def element(value, j: int):

@@ -59,8 +59,9 @@ _reason = ""
 
 def plant() -> Dict[str, object]:
     """The plant's hooks for arrays (``_rk4_arrays``, ``_three_arrays``, ``_end_arrays``, ``_duty_arrays``,
-    ``_reading_arrays``: the C forms of ``_rk4``, ``_three_pressures``, ``_step_end``, ``_three_duties``
-    and ``_three_readings``), or {} (see ``reason()``)."""
+    ``_reading_arrays``, ``_resolved_arrays``: the C forms of ``_rk4``, ``_three_pressures``, ``_step_end``,
+    ``_three_duties``, ``_three_readings`` and ``_resolved_substeps``, the resolved carrier's substeps),
+    or {} (see ``reason()``)."""
     global _plant, _reason
     if off():
         _reason = _off_reason()
@@ -71,8 +72,9 @@ def plant() -> Dict[str, object]:
         hooks = {}
         for hook, fn, ints in (("_rk4_arrays", model._rk4, ("n",)), ("_three_arrays", model._three_pressures, ()),
                                ("_end_arrays", model._step_end, ()), ("_duty_arrays", model._three_duties, ()),
-                               ("_reading_arrays", model._three_readings, ("bits",))):
-            kernel, why = _compile(fn, ints)
+                               ("_reading_arrays", model._three_readings, ("bits",)),
+                               ("_resolved_arrays", model._resolved_substeps, ("n",))):
+            kernel, why = _compile(fn, ints, _resolved_probes() if fn is model._resolved_substeps else None)
             if kernel is None:
                 _plant, _reason = {}, why
                 return _plant
@@ -81,13 +83,37 @@ def plant() -> Dict[str, object]:
     return _plant
 
 
-def _compile(fn, ints):
+def _resolved_probes():
+    """Argument rows of ``_resolved_substeps`` to probe its C form on (on the generic probe points its
+    carrier would latch up to 1e9 periods): the default plant in resolved mode at duties 0.37, 0.004
+    and 0.999 over one 1 ms step from t = 0, from the state after 7 steps, and from t = 0.5 s with a
+    fresh carrier (50 periods latched at once)."""
+    from fmus.pneumatics.model import RESOLVED, Pneumatics, carrier_start
+
+    m = Pneumatics()
+    m.pwm_mode = RESOLVED
+    m.duty_rear, m.duty_central, m.duty_front = 0.37, 0.004, 0.999
+    m.initialize(0.0)
+    h = 1e-3
+    n = m._n_substeps(h)
+
+    def row(t, carrier):
+        return (n, t, h / n, *m._y, *m._p, 0.0, 0.0, *carrier, m.duty_rear, m.duty_central, m.duty_front,
+                m._period, m._tau, m._ith, *m._network_constants())
+
+    rows = [row(0.0, m._carrier)]
+    for i in range(7):
+        m.step(i * h, h)
+    return rows + [row(7 * h, m._carrier), row(0.5, carrier_start())]
+
+
+def _compile(fn, ints, probes=None):
     """(the C form of fn, '') or (None, why not): no compiler, a failed compile or probe, or a function
     written outside the subset c_form translates (a model edited by hand: the batch then runs numpy)."""
     from fmus.common import c_form
 
     try:
-        kernel = c_form.compile(fn, ints=ints)
+        kernel = c_form.compile(fn, ints=ints) if probes is None else c_form.compile(fn, ints=ints, probes=probes)
     except c_form.TranslationError as exc:
         return None, f"no C form of {fn.__name__}: {exc}"
     return kernel, "" if kernel is not None else c_form.reason() or f"the C form of {fn.__name__} could not be made"

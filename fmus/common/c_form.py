@@ -709,10 +709,13 @@ _PROBE_D = (1.0, 0.5, 2.0, 1.5e5, 0.25, 3.0, 1.2e5, 0.7, 8e4, 0.01, 1e-4, 9.81, 
 _PROBE_L = (1, 2, 3, 5, 0, 4)
 
 
-def compile(fn, ints: Sequence[str] = ()):  # noqa: A001 (the API's name)
+def compile(fn, ints: Sequence[str] = (), probes: Optional[Sequence[Sequence]] = None):  # noqa: A001 (the API's name)
     """The C form of ``fn`` (see the module's docstring): a callable ``kernel(*args)``, or None if
     there is no compiler, the compile failed or the kernel does not reproduce the float form on the
-    probe points (``reason()`` says why).  Raises ``TranslationError`` for code outside the subset."""
+    probe points (``reason()`` says why).  Raises ``TranslationError`` for code outside the subset.
+    ``probes``: rows of arguments to probe on instead of the generic points (for a function whose
+    float form would not end on those, e.g. a loop over carrier periods up to a time argument; the
+    ``ints`` arguments of the first row are every row's)."""
     global _reason
     from . import vector_libm
 
@@ -726,17 +729,17 @@ def compile(fn, ints: Sequence[str] = ()):  # noqa: A001 (the API's name)
     except (RuntimeError, OSError, AttributeError) as exc:
         _reason = " ".join(str(exc).split())[:400] or type(exc).__name__
         return None
-    _reason = _probe(fn, kernel, params, ints)
+    _reason = _probe(fn, kernel, params, ints, probes)
     return None if _reason else kernel
 
 
-def _probe(fn, kernel, params, ints) -> str:
+def _probe(fn, kernel, params, ints, probes=None) -> str:
     """'' if the kernel gives the float form's bits on the probe points (where it gives a number)."""
     import numpy as np
 
     ref = fn.float_form if isinstance(fn, ew._Dual) else ew.float_form(fn)
-    rows = []
-    for k in range(len(_PROBE_D)):
+    rows = [list(r) for r in probes] if probes is not None else []
+    for k in range(len(_PROBE_D) if probes is None else 0):
         rows.append([_PROBE_L[(k + j) % len(_PROBE_L)] if p in ints else _PROBE_D[(k + 3 * j) % len(_PROBE_D)]
                      for j, p in enumerate(params)])
     cols = [np.array([r[j] for r in rows], dtype=float) if p not in ints else rows[0][j]

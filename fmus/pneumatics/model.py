@@ -336,38 +336,162 @@ def coil_threshold(delay_on: float, delay_off: float):
     return delay_off / -math.log(x), x
 
 
-def coil_period(i0: float, d: float, period: float, tau: float, i_th: float):
+@dual
+def coil_period(i0, d, period, tau, i_th):
     """One carrier period of the coil from current i0 with duty d.
 
     Returns ``(t_open, t_close, i_end)``: the valve is open on ``[t_open, t_close)`` (times from the
     period start; ``t_open = t_close`` if it stays shut, ``t_close = period`` if it is still open at
     the end) and the current at the end of the period.  Pulses shorter than the coil needs to cross
-    its threshold merge with their neighbours instead of switching the valve.
+    its threshold merge with their neighbours instead of switching the valve.  Floats (its float
+    form, and its C form inside ``_resolved_substeps``).
     """
     ton_cmd = d * period
     if tau <= 0.0:  # ideal valve
-        return (0.0, ton_cmd, 1.0 if d >= 1.0 else 0.0) if d > 0.0 else (0.0, 0.0, 0.0)
+        if d > 0.0:
+            return 0.0, ton_cmd, 1.0 if d >= 1.0 else 0.0
+        return 0.0, 0.0, 0.0
     # ON phase [0, ton_cmd): i rises towards 1
+    opens = True
+    t_open = 0.0
     if d > 0.0:
-        i1 = 1.0 - (1.0 - i0) * math.exp(-ton_cmd / tau)
+        i1 = 1.0 - (1.0 - i0) * exp(-ton_cmd / tau)
         if i0 >= i_th:
             t_open = 0.0
         elif i1 > i_th:
-            t_open = tau * math.log((1.0 - i0) / (1.0 - i_th))
+            t_open = tau * log((1.0 - i0) / (1.0 - i_th))
         else:
-            t_open = None
+            opens = False
     else:
         i1 = i0
-        t_open = 0.0 if i0 > i_th else None
+        opens = i0 > i_th
     # OFF phase [ton_cmd, period): i decays towards 0
     toff_cmd = period - ton_cmd
-    i_end = i1 * math.exp(-toff_cmd / tau)
-    if t_open is None:
+    i_end = i1 * exp(-toff_cmd / tau)
+    if not opens:
         return 0.0, 0.0, i_end
     if i_end >= i_th:
         return t_open, period, i_end
-    t_close = ton_cmd + (tau * math.log(i1 / i_th) if i1 > i_th else 0.0)
+    t_close = ton_cmd + (tau * log(i1 / i_th) if i1 > i_th else 0.0)
     return t_open, t_close, i_end
+
+
+# ---- the resolved carrier: per valve its coil current and its two latest open intervals
+NO_INTERVAL = -1e300  # start and end of an empty interval slot: far below any time
+LATCH_LIMIT = 1 << 62  # bound of the latch loop (it ends at the first period that starts at t1 or later)
+CARRIER_SLOTS = 16     # the carrier state: next_k, then per valve (coil current, s0, e0, s1, e1)
+
+
+def carrier_start():
+    """The carrier state before the first period: no period latched, coils at rest, no intervals."""
+    return [0] + [0.0, NO_INTERVAL, NO_INTERVAL, NO_INTERVAL, NO_INTERVAL] * 3
+
+
+@dual
+def _latch_interval(tp, t_open, t_close, s0, e0, s1, e1, t0):
+    """A valve's open interval ``[tp + t_open, tp + t_close)`` of the period starting at tp latched into
+    its two slots (s0, e0) older, (s1, e1) newer: nothing if it stays shut; merged with slot 1 if it
+    starts within 1e-12 s of slot 1's end (the valve stays open across the period start: no edge);
+    else slot 1 moves to slot 0 and the new interval takes slot 1.  Returns the slots and 1.0 if the
+    interval shifted out was still live for the query from t0 (``e0 > t0``: it would be lost), else 0.0."""
+    if t_close <= t_open:
+        return s0, e0, s1, e1, 0.0
+    start = tp + t_open
+    end = tp + t_close
+    if start <= e1 + 1e-12:
+        return s0, e0, s1, end, 0.0  # still open from the last period: no edge
+    return s1, e1, start, end, 1.0 if e0 > t0 else 0.0
+
+
+@dual
+def _open_fraction(s0, e0, s1, e1, t0, t1, span):
+    """The fraction of [t0, t1) (length span) a valve with the open intervals of its two slots is open:
+    each slot that overlaps it (``e > t0`` and ``s < t1``), the older first."""
+    acc = 0.0
+    if e0 > t0 and s0 < t1:
+        acc += (e0 if e0 < t1 else t1) - (s0 if s0 > t0 else t0)
+    if e1 > t0 and s1 < t1:
+        acc += (e1 if e1 < t1 else t1) - (s1 if s1 > t0 else t0)
+    return acc / span
+
+
+def _carrier_points(*args):
+    """``_carrier`` on arrays: its float form point by point (the latch loop ends at each point's own
+    period), the results as arrays over the points (the numpy path of the batch engine)."""
+    import numpy as np
+
+    k = max(np.size(a) for a in args)
+    cols = [[a] * k if is_scalar(a) else np.broadcast_to(np.asarray(a, dtype=float), (k,)).tolist() for a in args]
+    rows = [_carrier.float_form(*r) for r in zip(*cols)]
+    return tuple(np.array(c, dtype=float) for c in zip(*rows))
+
+
+@dual(arrays=_carrier_points)
+def _carrier(t0, t1, d0, d1, d2, period, tau, ith, next_k, i0, s00, e00, s01, e01, i1, s10, e10, s11, e11,
+             i2, s20, e20, s21, e21):
+    """The resolved carrier over [t0, t1): every period that starts before t1 (``next_k period < t1 -
+    1e-9``) latched with the valves' duties d0-d2 (``coil_period``, ``_latch_interval``), then each
+    valve's open fraction of [t0, t1) (``_open_fraction``).  The state: ``next_k`` (the next period to
+    latch), per valve j its coil current ij and its two latest open intervals (sj0, ej0) older, (sj1,
+    ej1) newer.  Returns (f0, f1, f2, the state, lost): lost > 0 if an interval still live at t0 was
+    shifted out (impossible for t1 - t0 <= period, see below; the caller raises).
+
+    Why two slots suffice when t1 - t0 <= period (the resolved mode's substep is at most period /
+    PWM_SUBSTEPS): a valve is open at most once per period, and an interval that lasts to its period's
+    end is merged with the next period's if that one opens at its start; so two intervals in the slots
+    lie in different periods, and an interval shifted out when period k's is latched ended by the
+    start of slot 1's period, at most (k - 1) period.  Period k is latched only if k period < t1 -
+    1e-9, so that end is below t1 - period - 1e-9 <= t0: the interval no longer overlaps [t0, t1) nor
+    any later query.  The two slots are then what the list of all intervals would count: the older
+    slot first, each counted only if it overlaps, added in that order."""
+    lost = 0.0
+    for _ in range(LATCH_LIMIT):
+        if not next_k * period < t1 - 1e-9:
+            break
+        tp = next_k * period
+        a, b, i0 = coil_period(i0, d0, period, tau, ith)
+        s00, e00, s01, e01, x = _latch_interval(tp, a, b, s00, e00, s01, e01, t0)
+        lost += x
+        a, b, i1 = coil_period(i1, d1, period, tau, ith)
+        s10, e10, s11, e11, x = _latch_interval(tp, a, b, s10, e10, s11, e11, t0)
+        lost += x
+        a, b, i2 = coil_period(i2, d2, period, tau, ith)
+        s20, e20, s21, e21, x = _latch_interval(tp, a, b, s20, e20, s21, e21, t0)
+        lost += x
+        next_k += 1
+    span = t1 - t0
+    return (_open_fraction(s00, e00, s01, e01, t0, t1, span), _open_fraction(s10, e10, s11, e11, t0, t1, span),
+            _open_fraction(s20, e20, s21, e21, t0, t1, span), next_k, i0, s00, e00, s01, e01, i1, s10, e10, s11,
+            e11, i2, s20, e20, s21, e21, lost)
+
+
+@dual
+def _resolved_substeps(n, t, hs, ps, pv, m0, m1, m2, g0, g1, g2, q_in, q_out, next_k, i0, s00, e00, s01, e01,
+                       i1, s10, e10, s11, e11, i2, s20, e20, s21, e21, d0, d1, d2, period, tau, ith, vb0, vb1, vb2,
+                       c0, c1, c2, pa, rho_a, n_poly, inv_n, texp, phi, pcol, ks, ke, bs, rls, as_, cs, be, rle, ae,
+                       ce, ps_stall, pv_stall, qfs, qfv, rt_s, rt_v):
+    """The n substeps of length hs of a step from t with the carrier resolved: for substep i the open
+    fractions of [t + i hs, t + (i + 1) hs] (``_carrier``), summed into fs0-fs2, and one RK4 substep
+    (``_rk4``) with them held.  Returns the state, the guesses, q_in, q_out (as ``_rk4``), fs0-fs2, the
+    carrier state (as ``_carrier``) and lost (> 0: an interval was lost; the caller raises)."""
+    fs0 = 0.0
+    fs1 = 0.0
+    fs2 = 0.0
+    lost = 0.0
+    for i in range(n):
+        (f0, f1, f2, next_k, i0, s00, e00, s01, e01, i1, s10, e10, s11, e11, i2, s20, e20, s21, e21,
+         x) = _carrier(t + i * hs, t + (i + 1) * hs, d0, d1, d2, period, tau, ith, next_k, i0, s00, e00, s01, e01,
+                       i1, s10, e10, s11, e11, i2, s20, e20, s21, e21)
+        lost += x
+        fs0 += f0
+        fs1 += f1
+        fs2 += f2
+        ps, pv, m0, m1, m2, g0, g1, g2, q_in, q_out = _rk4(
+            1, hs, ps, pv, m0, m1, m2, f0, f1, f2, g0, g1, g2, q_in, q_out, vb0, vb1, vb2, c0, c1, c2, pa, rho_a,
+            n_poly, inv_n, texp, phi, pcol, ks, ke, bs, rls, as_, cs, be, rle, ae, ce, ps_stall, pv_stall, qfs, qfv,
+            rt_s, rt_v)
+    return (ps, pv, m0, m1, m2, g0, g1, g2, q_in, q_out, fs0, fs1, fs2, next_k, i0, s00, e00, s01, e01, i1, s10, e10,
+            s11, e11, i2, s20, e20, s21, e21, lost)
 
 
 @dual
@@ -540,12 +664,11 @@ class Pneumatics:
         self._nsub_cache = {}
         # the batch engine's C forms of _rk4, _three_pressures, _step_end (``orchestrator/batch_kernels.py``), if any
         self._rk4_arrays = self._three_arrays = self._end_arrays = self._duty_arrays = self._reading_arrays = None
+        self._resolved_arrays = None  # and of _resolved_substeps
         # valves: first-order coil with one threshold (PWM state of resolved mode)
         self._tau, self._ith = coil_threshold(self.valve_delay_on, self.valve_delay_off)
         self._period = 1.0 / self.pwm_frequency
-        self._next_k = 0
-        self._intervals = [[], [], []]
-        self._coil = [0.0, 0.0, 0.0]
+        self._carrier = carrier_start()  # next period, per valve its coil current and two latest open intervals
         # sensors: the part's range
         rng = float(self.sensor_range)
         self._sens = (-rng if self.sensor_variant == 0 else 0.0, rng)
@@ -633,41 +756,6 @@ class Pneumatics:
         self._e = e_new
         self._p[1] = self.chamber_pressure(1, self._y[3], self._p[1])
 
-    # ------------------------------------------------------------ PWM (resolved)
-    def _latch(self, t1: float) -> None:
-        """Latch the duty of every carrier period that starts before t1 and run the coils through it."""
-        period = self._period
-        tau, ith = self._tau, self._ith
-        duties = (self.duty_rear, self.duty_central, self.duty_front)
-        while self._next_k * period < t1 - 1e-9:
-            tp = self._next_k * period
-            for j in range(3):
-                t_open, t_close, self._coil[j] = coil_period(self._coil[j], duties[j], period, tau, ith)
-                if t_close <= t_open:
-                    continue
-                ivs = self._intervals[j]
-                start, end = tp + t_open, tp + t_close
-                if ivs and start <= ivs[-1][1] + 1e-12:
-                    ivs[-1][1] = end  # still open from the last period: no edge
-                else:
-                    ivs.append([start, end])
-            self._next_k += 1
-
-    def _open_fractions(self, t0: float, t1: float):
-        self._latch(t1)
-        span = t1 - t0
-        out = []
-        for ivs in self._intervals:
-            while ivs and ivs[0][1] <= t0:
-                ivs.pop(0)
-            acc = 0.0
-            for s, e in ivs:
-                if s >= t1:
-                    break
-                acc += (e if e < t1 else t1) - (s if s > t0 else t0)
-            out.append(acc / span)
-        return out
-
     # ------------------------------------------------------------ step
     def _batch_preamble(self, h: float):
         """For a batch of points (array states): the central volume moved to each point's elongation
@@ -684,6 +772,19 @@ class Pneumatics:
             self._e = select(changed, e_new, self._e)
             self._p[1] = select(changed, self.chamber_pressure(1, self._y[3], self._p[1]), self._p[1])
         return self._n_for(h, lam_static)
+
+    def _network_constants(self):
+        """The arguments of ``_rk4`` after the state, the fractions and the guesses (the volumes,
+        compliances, gas constants, valve and pump coefficients), in its order."""
+        pa = self._pa
+        bs, rls, as_, cs = self._lam_sup
+        be, rle, ae, ce = self._lam_exh
+        vb0, vb1, vb2 = self._vbase
+        c0, c1, c2 = self._compl
+        return (vb0, vb1, vb2, c0, c1, c2, pa, self._rho_a, self.n_poly, self._inv_n, self._texp, self._phi,
+                self._pcol, self._k_sup, self._k_exh, bs, rls, as_, cs, be, rle, ae, ce, self.supply_stall_pressure,
+                -self.vacuum_stall_pressure, self.supply_free_flow, self.vacuum_free_flow / pa, 1.0 / self._cap_s,
+                1.0 / self._cap_v)
 
     def step(self, t: float, h: float):
         """One macro step; the float form of ``_step`` for one point (the FMU), ``_step`` itself for a
@@ -713,42 +814,42 @@ class Pneumatics:
                 fr = self._duty_arrays(*duties)
             else:
                 fr = _three_duties(*duties)
-        pa = self._pa
-        rho_a, n_poly, inv_n, texp = self._rho_a, self.n_poly, self._inv_n, self._texp
-        phi, pcol = self._phi, self._pcol
-        ks, ke = self._k_sup, self._k_exh
-        bs, rls, as_, cs = self._lam_sup
-        be, rle, ae, ce = self._lam_exh
-        ps_stall = self.supply_stall_pressure
-        pv_stall = -self.vacuum_stall_pressure
-        qfs, qfv = self.supply_free_flow, self.vacuum_free_flow / pa
-        rt_s, rt_v = 1.0 / self._cap_s, 1.0 / self._cap_v
-        vb0, vb1, vb2 = self._vbase
-        c0, c1, c2 = self._compl
+        args = self._network_constants()
+        vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n = args[:10]
+        phi, pcol = args[11:13]
         pg = self._p  # pressure guesses for the Newton solves (updated in place)
-
-        args = (vb0, vb1, vb2, c0, c1, c2, pa, rho_a, n_poly, inv_n, texp, phi, pcol, ks, ke, bs, rls, as_, cs,
-                be, rle, ae, ce, ps_stall, pv_stall, qfs, qfv, rt_s, rt_v)
         rk4 = self._rk4_arrays if batch else None  # and its pressures, _three_arrays, and end, _end_arrays
         ps, pv, m0, m1, m2 = self._y
         g0, g1, g2 = pg
         m_start = (m0, m1, m2)
-        fsum = [0.0, 0.0, 0.0]
-        q_in = q_out = 0.0
-        # the substeps, all in one call where the open fractions hold over the step (averaged PWM)
-        runs = ((n, fr),) if not resolved else [(1, self._open_fractions(t + i * hs, t + (i + 1) * hs))
-                                                 for i in range(n)]
-        for count, (f0, f1, f2) in runs:
-            for _ in range(count):
+        if resolved:  # substep by substep, each with its open fractions from the carrier: one call
+            carrier = (self.duty_rear, self.duty_central, self.duty_front, self._period, self._tau, self._ith)
+            if rk4 is None:
+                out = _resolved_substeps(n, t, hs, ps, pv, m0, m1, m2, g0, g1, g2, 0.0, 0.0, *self._carrier,
+                                         *carrier, *args)
+            else:  # its C form over the batch (``orchestrator/batch_kernels.py``)
+                out = self._resolved_arrays(n, t, hs, ps, pv, m0, m1, m2, g0, g1, g2, 0.0, 0.0, *self._carrier,
+                                            *carrier, *args)
+            if any_(out[29] > 0.0):
+                raise RuntimeError(f"pneumatics: resolved PWM at t = {t!r} s: a valve's open interval was "
+                                   f"dropped from the carrier's two slots (substep {hs!r} s longer than the "
+                                   f"carrier period {self._period!r} s?)")
+            ps, pv, m0, m1, m2, g0, g1, g2, q_in, q_out = out[:10]
+            fsum = out[10:13]
+            self._carrier = list(out[13:29])
+        else:  # all the substeps in one call: the open fractions hold over the step (averaged PWM)
+            f0, f1, f2 = fr
+            fsum = [0.0, 0.0, 0.0]
+            for _ in range(n):
                 fsum[0] += f0
                 fsum[1] += f1
                 fsum[2] += f2
             if rk4 is None:
                 ps, pv, m0, m1, m2, g0, g1, g2, q_in, q_out = _rk4(
-                    count, hs, ps, pv, m0, m1, m2, f0, f1, f2, g0, g1, g2, q_in, q_out, *args)
+                    n, hs, ps, pv, m0, m1, m2, f0, f1, f2, g0, g1, g2, 0.0, 0.0, *args)
             else:  # the same function's C form over the batch (``orchestrator/batch.py``)
                 ps, pv, m0, m1, m2, g0, g1, g2, q_in, q_out = rk4(
-                    count, hs, ps, pv, m0, m1, m2, f0, f1, f2, g0, g1, g2, q_in, q_out, *args)
+                    n, hs, ps, pv, m0, m1, m2, f0, f1, f2, g0, g1, g2, 0.0, 0.0, *args)
         self._y = [ps, pv, m0, m1, m2]
         self._pumped[0] = self._pumped[0] + q_in  # not in place: may be an array the outputs share
         self._pumped[1] = self._pumped[1] + q_out
