@@ -361,6 +361,19 @@ def _full(value, k: int) -> np.ndarray:
     return np.array(np.broadcast_to(np.asarray(value, dtype=float), (k,)))
 
 
+def stacked_plant(plants):
+    """The scalar plants (initialised) stacked into one whose state is arrays over the points (its step
+    then takes the batch path), with the C forms of its functions if they can be made."""
+    k = len(plants)
+    P = stack(plants)
+    P._y = [_full(v, k) for v in P._y]
+    P._p = [_full(v, k) for v in P._p]
+    P._vbase[1], P._e, P._z = _full(P._vbase[1], k), _full(P._e, k), [_full(v, k) for v in P._z]
+    P._carrier = [_full(v, k) for v in P._carrier]  # the resolved carrier's slots (next_k as a float)
+    P.__dict__.update(batch_kernels.plant())  # the substeps and the step's end in C, if they can be
+    return P
+
+
 def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], finals: Sequence[str], h: float,
                           n_steps: int, t0: float, record: Optional[Sequence[str]] = None, every: int = 1):
     """K closed-loop points with the same plant and body, stepped together: final values of ``finals``
@@ -378,14 +391,8 @@ def run_closed_loop_group(params: Sequence[Mapping[str, Mapping[str, object]]], 
         c._schedule = c.gait_schedule()
     plants = _scalar_models("pneumatics", [p["pneumatics"] for p in params], t0)
     bodies = _scalar_models("worm_dynamics", [p["worm_dynamics"] for p in params], t0)
-    C, P, B = stack(ctrls), stack(plants), stack(bodies)
+    C, P, B = stack(ctrls), stacked_plant(plants), stack(bodies)
     C._pid_gait_c = batch_kernels.controller()  # the controller's step in C, if it can be
-    # the plant's states as arrays over the points (its step takes the batch path on arrays)
-    P._y = [_full(v, k) for v in P._y]
-    P._p = [_full(v, k) for v in P._p]
-    P._vbase[1], P._e, P._z = _full(P._vbase[1], k), _full(P._e, k), [_full(v, k) for v in P._z]
-    P._carrier = [_full(v, k) for v in P._carrier]  # the resolved carrier's slots (next_k as a float)
-    P.__dict__.update(batch_kernels.plant())  # the substeps and the step's end in C, if they can be
     coulomb = B.friction_model == COULOMB
     body_kernel = batch_kernels.body() if coulomb else None  # the coulomb step in C, if it can be
     models = {"controller": C, "pneumatics": P, "worm_dynamics": B}

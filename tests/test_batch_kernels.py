@@ -31,8 +31,8 @@ def test_the_batch_steps_the_plant_through_its_c_forms_with_the_numpy_paths_bits
     from orchestrator import batch_kernels
 
     hooks = batch_kernels.plant()
-    assert set(hooks) == {"_rk4_arrays", "_three_arrays", "_end_arrays", "_duty_arrays", "_reading_arrays"}, \
-        batch_kernels.reason()
+    assert set(hooks) == {"_rk4_arrays", "_three_arrays", "_end_arrays", "_duty_arrays", "_reading_arrays",
+                          "_resolved_arrays"}, batch_kernels.reason()
     calls = dict.fromkeys(hooks, 0)
 
     def spy(name, kernel):
@@ -44,8 +44,11 @@ def test_the_batch_steps_the_plant_through_its_c_forms_with_the_numpy_paths_bits
     monkeypatch.setattr(batch_kernels, "_plant", {n: spy(n, k) for n, k in hooks.items()})
     sc = _closed_loop_sweep(tmp_path, SURFACE, pwm=pwm)
     c_path = _group(sc, fmu_dir, pwm)
-    assert calls["_rk4_arrays"] >= 300 and calls["_end_arrays"] == 300 and calls["_three_arrays"] == 300
-    assert calls["_reading_arrays"] > 0 and (calls["_duty_arrays"] == 300 if pwm == "averaged" else True)
+    # averaged PWM: all substeps in one _rk4 call; resolved: carrier and substeps in one _resolved_substeps call
+    steps = {"_rk4_arrays": 300, "_duty_arrays": 300, "_resolved_arrays": 0} if pwm == "averaged" else \
+        {"_rk4_arrays": 0, "_duty_arrays": 0, "_resolved_arrays": 300}
+    assert calls["_end_arrays"] == 300 and calls["_three_arrays"] == 300 and calls["_reading_arrays"] > 0
+    assert {n: calls[n] for n in steps} == steps
     monkeypatch.setenv(batch_kernels.ENV, "0")
     assert batch_kernels.plant() == {} and batch_kernels.path() == "numpy: WORM_BATCH_C=0"
     numpy_path = _group(sc, fmu_dir, pwm)
@@ -113,7 +116,7 @@ def test_without_a_compiler_the_batch_falls_back_to_numpy_and_says_why(monkeypat
     from orchestrator import batch_kernels
 
     monkeypatch.setattr(batch_kernels, "_plant", None)
-    monkeypatch.setattr(c_form, "compile", lambda fn, ints=(): None)
+    monkeypatch.setattr(c_form, "compile", lambda fn, ints=(), probes=None: None)
     monkeypatch.setattr(c_form, "reason", lambda: "no C compiler found (cc/gcc)")
     assert batch_kernels.plant() == {}
     assert batch_kernels.path() == "numpy: no C compiler found (cc/gcc)"
@@ -123,7 +126,7 @@ def test_a_model_function_outside_the_translatable_subset_falls_back_to_numpy_an
     from fmus.common import c_form
     from orchestrator import batch_kernels
 
-    def refuse(fn, ints=()):
+    def refuse(fn, ints=(), probes=None):
         raise c_form.TranslationError(f"{fn.__name__} (model.py:12): a while loop")
 
     monkeypatch.setattr(batch_kernels, "_plant", None)

@@ -90,6 +90,19 @@ class OldCarrier:
         return out
 
 
+def test_coil_period_is_the_old_one_bit_for_bit_on_its_edges():
+    """Currents at rest, at the threshold, full; duties 0, 1, tiny, near 1; an ideal valve and real coils."""
+    rng = random.Random(1)
+    period = 0.01
+    for tau, ith in ((0.0, 0.5), M.coil_threshold(3e-3, 2e-3), M.coil_threshold(0.02, 0.03), (1e-4, 0.3)):
+        currents = [0.0, ith, math.nextafter(ith, 0.0), math.nextafter(ith, 1.0), 1.0] + [rng.random() for _ in range(20)]
+        duties = [0.0, 1.0, 1e-12, 1e-6, 1.0 - 1e-9, 0.5] + [rng.random() for _ in range(20)]
+        for i0 in currents:
+            for d in duties:
+                got, want = M.coil_period(i0, d, period, tau, ith), old_coil_period(i0, d, period, tau, ith)
+                assert [float(v).hex() for v in got] == [float(v).hex() for v in want], (tau, ith, i0, d)
+
+
 # ------------------------------------------------------------------ cases
 def _duty(rng):
     """0, 1, tiny, near 1, or anything in between."""
@@ -276,3 +289,41 @@ def test_the_plant_refuses_a_substep_longer_than_the_carrier_period_naming_the_t
     m._n_substeps = lambda h: 1  # 50 ms substeps, 5 carrier periods each
     with pytest.raises(RuntimeError, match=r"pneumatics: resolved PWM at t = 0\.2 s: a valve's open interval"):
         m.step(0.2, 0.05)
+
+
+# ------------------------------------------------------------------ the batch engine's stacked plant
+@pytest.mark.parametrize("c_forms", ["1", "0"])
+def test_the_stacked_plant_and_its_switch_to_per_point_plants_keep_each_points_carrier(monkeypatch, c_forms):
+    """Four points stepped as one stacked plant (the C forms, or ``WORM_BATCH_C=0``: numpy and the carrier's
+    float form point by point), then, mid-period, by per-point scalar plants (``PneumaticsPerPoint``, as
+    when the points come to need different substep counts): every step's outputs equal each point's own
+    scalar plant's, so the carrier state moves across exactly."""
+    from orchestrator.batch import stacked_plant
+    from orchestrator.batch_events import PneumaticsPerPoint
+
+    monkeypatch.setenv("WORM_BATCH_C", c_forms)
+    k, switch, steps = 4, 123, 260
+    refs = [_plant(100.0, (3e-3, 2e-3), 0.0, sensor_seed=j) for j in range(k)]
+    scalars = [_plant(100.0, (3e-3, 2e-3), 0.0, sensor_seed=j) for j in range(k)]
+    P = stacked_plant(scalars)  # their sensor noise generators are the stacked plant's (as in the batch)
+    rng = random.Random(11)
+    seqs = [_duties(rng, steps) for _ in range(k)]
+    per_point = None
+    for s in range(steps):
+        t = s * H
+        for j, r in enumerate(refs):
+            r.duty_rear, r.duty_central, r.duty_front = seqs[j][s]
+            r.elongation = 0.002 * math.sin(5.0 * t + j)
+            r.step(t, H)
+        for name, col in zip(("duty_rear", "duty_central", "duty_front"), zip(*(seq[s] for seq in seqs))):
+            setattr(P, name, np.array(col))
+        P.elongation = np.array([r.elongation for r in refs])
+        if s == switch:
+            per_point = PneumaticsPerPoint(P, scalars, H, s)
+        if per_point is None:
+            assert P.step(t, H) is not False
+        else:
+            per_point.step(t, H)
+        for v in OUTPUTS:
+            got = np.broadcast_to(np.asarray(getattr(P, v), dtype=float), (k,))
+            assert [float(x).hex() for x in got] == [float(getattr(r, v)).hex() for r in refs], (t, v)
