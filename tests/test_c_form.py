@@ -358,6 +358,18 @@ def test_a_kernel_that_differs_from_the_float_form_is_refused():
     assert c_form.compile(_pair) is not None and c_form.reason() == ""
 
 
+def test_given_probe_rows_replace_the_generic_probe_points():
+    @dual
+    def plus_one(x):
+        return x + 1.0
+
+    plus_one.float_form = lambda x: 0.0 if x == 7.25 else x + 1.0  # wrong at 7.25 only
+    assert c_form.compile(plus_one) is not None  # the generic points miss 7.25
+    assert c_form.compile(plus_one, probes=[(1.0,), (7.25,)]) is None
+    assert "7.25" in c_form.reason(), c_form.reason()
+    assert c_form.compile(plus_one, probes=[(1.0,), (2.5,)]) is not None and c_form.reason() == ""
+
+
 def test_the_cache_is_reused_and_keyed_by_the_generated_source(monkeypatch, tmp_path):
     monkeypatch.setenv("WORM_COSIM_CACHE", str(tmp_path / "c"))
     runs = []

@@ -327,3 +327,15 @@ def test_the_stacked_plant_and_its_switch_to_per_point_plants_keep_each_points_c
         for v in OUTPUTS:
             got = np.broadcast_to(np.asarray(getattr(P, v), dtype=float), (k,))
             assert [float(x).hex() for x in got] == [float(getattr(r, v)).hex() for r in refs], (t, v)
+
+
+@pytest.mark.parametrize("c_forms", ["1", "0"])
+def test_the_stacked_plant_refuses_it_too(monkeypatch, c_forms):
+    from orchestrator.batch import stacked_plant
+
+    monkeypatch.setenv("WORM_BATCH_C", c_forms)
+    P = stacked_plant([_plant(100.0, (3e-3, 2e-3), 0.2, duty_rear=d) for d in (0.0, 0.5)])
+    P.duty_rear = np.array([0.0, 0.5])
+    P._n_for = lambda h, lam: 1
+    with pytest.raises(RuntimeError, match=r"pneumatics: resolved PWM at t = 0\.2 s: a valve's open interval"):
+        P.step(0.2, 0.05)
