@@ -14,8 +14,8 @@ are checked equal bit for bit.  ``--scale K1,K2,...`` then times the batch engin
 batch sizes on a shorter run (``--scale-stop-time``), per point-step, against the binary path's per
 point-step cost measured above: the batch size at which the ratio reaches 10x.  ``--split`` times the
 batch step's stages (controller, plant with the resolved carrier inside its substeps' C call, body
-and its event steps) around their calls, per step, over ``--points`` points of ``--stop-time`` s.  ``--profile`` prints
-where the batch step's time goes (cProfile, top functions).  ``--base DIR`` (a checkout of other code,
+and its event steps) around their calls, per step, over ``--points`` points of ``--stop-time`` s.
+``--profile`` prints where the batch step's time goes (cProfile, top functions).  ``--base DIR`` (a checkout of other code,
 e.g. ``git worktree add /tmp/base <commit>``) times the batch engine alone of DIR and of this checkout
 on the same ``--points`` for ``--scale-stop-time`` s, alternately in fresh processes (``--repeat``
 each, best kept): the ratio of the two engines, less exposed to the machine's load than two sweeps.

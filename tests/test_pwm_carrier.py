@@ -95,7 +95,8 @@ def test_coil_period_is_the_old_one_bit_for_bit_on_its_edges():
     rng = random.Random(1)
     period = 0.01
     for tau, ith in ((0.0, 0.5), M.coil_threshold(3e-3, 2e-3), M.coil_threshold(0.02, 0.03), (1e-4, 0.3)):
-        currents = [0.0, ith, math.nextafter(ith, 0.0), math.nextafter(ith, 1.0), 1.0] + [rng.random() for _ in range(20)]
+        currents = [0.0, ith, math.nextafter(ith, 0.0), math.nextafter(ith, 1.0), 1.0]
+        currents += [rng.random() for _ in range(20)]
         duties = [0.0, 1.0, 1e-12, 1e-6, 1.0 - 1e-9, 0.5] + [rng.random() for _ in range(20)]
         for i0 in currents:
             for d in duties:
