@@ -440,10 +440,13 @@ def _carrier(t0, t1, d0, d1, d2, period, tau, ith, next_k, i0, s00, e00, s01, e0
     PWM_SUBSTEPS): a valve is open at most once per period, and an interval that lasts to its period's
     end is merged with the next period's if that one opens at its start; so two intervals in the slots
     lie in different periods, and an interval shifted out when period k's is latched ended by the
-    start of slot 1's period, at most (k - 1) period.  Period k is latched only if k period < t1 -
-    1e-9, so that end is below t1 - period - 1e-9 <= t0: the interval no longer overlaps [t0, t1) nor
-    any later query.  The two slots are then what the list of all intervals would count: the older
-    slot first, each counted only if it overlaps, added in that order."""
+    start of slot 1's period, at most (k - 1) period (up to the rounding of tp + t_close, far inside
+    the 1e-9 below).  Period k is latched only if k period < t1 - 1e-9, so that end is below t1 -
+    period - 1e-9 <= t0: the interval no longer overlaps [t0, t1) nor any later query.  The two slots
+    are then what the list of all intervals would count: the older slot first, each counted only if it
+    overlaps, added in that order.  (The list dropped the intervals that ended by a query's t0 and
+    merged a new one only with a kept one; a merge with such a dropped slot 1 here starts the merged
+    interval before the last t0 + 1e-12, so before the next query's t0, where both count from t0.)"""
     lost = 0.0
     for _ in range(LATCH_LIMIT):
         if not next_k * period < t1 - 1e-9:
