@@ -126,6 +126,8 @@ def split(n, stop_time, pwm):
     from fmus.worm_dynamics.model import WormDynamics
 
     acc = {}
+    calls = {}   # stage -> calls (the scalar event steps: one per point)
+    points = []  # the points of each call of the event steps' C form
     undo = []
 
     def wrap(obj, name, key):
@@ -137,6 +139,7 @@ def split(n, stop_time, pwm):
                 return f(*a, **k)
             finally:
                 acc[key] = acc.get(key, 0.0) + time.perf_counter() - t
+                calls[key] = calls.get(key, 0) + 1
         setattr(obj, name, timed)
         undo.append((obj, name, f))
 
@@ -155,6 +158,7 @@ def split(n, stop_time, pwm):
 
         def timed(*a):
             t = time.perf_counter()
+            points.append(len(a[0]))
             try:
                 return kernel(*a)
             finally:
@@ -174,6 +178,8 @@ def split(n, stop_time, pwm):
         print(f"  {key:30s} {v / steps * 1e6:8.1f}")
     print(f"  {'the rest (the loop, its feeds)':30s} "
           f"{(per_step - sum(v for k, v in acc.items() if not k.startswith(' ')) / steps) * 1e6:8.1f}")
+    print(f"  event steps: {sum(points)} in C (in {len(points)} of the {steps} steps), "
+          f"{calls.get('  events, point by point', 0)} point by point")
 
 
 _ALONE = """

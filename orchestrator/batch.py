@@ -12,10 +12,11 @@ It covers, Gauss-Seidel in the order shown, the time grid the same for all point
 * Section III: ``controller`` (``feedforward``) -> ``worm_dynamics`` (``friction_model = "paper"``);
 * the closed loop of the experiment: ``controller`` (``pid_gait``) -> ``pneumatics`` (averaged or
   resolved PWM) -> ``worm_dynamics`` (``coulomb`` or ``paper``, surface maps included), wired as
-  ``orchestrator.monolithic.CONNECTIONS``.  Stick-slip events inside a step are solved point by
-  point by the scalar event loop; Newton solves, PWM-averaging branches and the resolved carrier (each
-  point's coils and its two latest open intervals per valve, part of the plant's state) run per
-  element.
+  ``orchestrator.monolithic.CONNECTIONS``.  Stick-slip events inside a step are solved for the
+  points that have one by the C form of ``orchestrator/pair_events.py`` (the FMU's two-mass event
+  loop, checked against it; else, and for the rare steps it leaves, point by point by the scalar
+  loop); Newton solves, PWM-averaging branches and the resolved carrier (each point's coils and its
+  two latest open intervals per valve, part of the plant's state) run per element.
 
 The closed loop can also record signals (``run_scenarios(..., record=True)``, ``run_batch(...,
 record=[...])``): the scenario's ``[record]`` columns at the Master's rows into one preallocated

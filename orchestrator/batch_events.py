@@ -7,7 +7,8 @@ same model's scalar code, on a scalar model object of that point (set up exactly
 the point's state at the start of the step; the result is written back into the arrays.  So every
 element equals its scalar run bit for bit.  The two-mass body's event steps have a C form of their
 own (``orchestrator/pair_events.py``, checked against the scalar loop before it is used): then only
-the steps it does not spell out (long steps, more than 256 events) go point by point.
+the steps it does not spell out (long steps, the node-based series, more than 256 events) go point
+by point.
 """
 from __future__ import annotations
 
