@@ -137,7 +137,8 @@ def parse_problem(scenario, budget: Optional[int] = None) -> Problem:
     path = scenario.path
     sec = scenario.raw.get("optimize")
     if not isinstance(sec, dict) or not sec:
-        raise ScenarioError("the scenario has no [optimize] section (see orchestrator/optimize.py)", path)
+        raise ScenarioError("the scenario has no [optimize] section: add one with objective, budget and "
+                            "[optimize.variables] (docs/optimize.md; e.g. scenarios/optimize_gait.toml)", path)
     known = {"objective", "sense", "budget", "seed", "popsize", "variables", "constraints", "mutation",
              "recombination", "tol", "strategy"}
     for key in sec:
@@ -180,6 +181,14 @@ def parse_problem(scenario, budget: Optional[int] = None) -> Problem:
     if popsize < 2:
         raise ScenarioError("[optimize] popsize must be at least 2", path)
     if b < problem.population:
+        gen = (f"one generation ({problem.population} runs = popsize {popsize} x {len(variables)} variables in "
+               f"[optimize] of {path})")
+        if budget is not None:  # the flag gave it: name the flag, not the file
+            raise ScenarioError(f"--budget {b} is less than {gen}; raise --budget")
+        if "budget" not in sec:
+            raise ScenarioError(f"[optimize] has no budget (most runs); add budget = N of at least "
+                                f"{problem.population} runs (one generation: popsize {popsize} x {len(variables)} "
+                                f"variables), or give --budget", path)
         raise ScenarioError(f"[optimize] budget = {b} is less than one generation ({problem.population} runs = "
                             f"popsize {popsize} x {len(variables)} variables); raise the budget (or --budget)", path)
     return problem

@@ -189,6 +189,28 @@ def test_problem_errors_name_what_is_wrong(fmu_dir, tmp_path):
         run_optimize(unknown, tmp_path / "c", fmu_dir=fmu_dir)
 
 
+def test_a_budget_below_one_generation_blames_where_it_came_from(fmu_dir, tmp_path, capsys):
+    """--budget 5 is named as the flag (not as "[optimize] budget = 5" of the file, which says 40); a budget
+    missing from the file says so; a scenario without [optimize] points to docs/optimize.md."""
+    sc = _phase_problem(tmp_path, budget=40)
+    assert main(["optimize", str(sc), "--out", str(tmp_path / "a"), "--fmu-dir", str(fmu_dir), "--budget", "5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--budget 5 is less than one generation (10 runs" in err, err
+    assert "[optimize] budget = 5" not in err and "raise --budget" in err, err
+    small = _phase_problem(tmp_path, budget=5)
+    with pytest.raises(ScenarioError, match=r"phase.toml: \[optimize\] budget = 5 is less than one generation"):
+        run_optimize(small, tmp_path / "b", fmu_dir=fmu_dir)
+    text = small.read_text().replace("budget = 5\n", "")
+    small.write_text(text)
+    with pytest.raises(ScenarioError, match=r"\[optimize\] has no budget .* at least 10 runs"):
+        run_optimize(small, tmp_path / "c", fmu_dir=fmu_dir)
+    assert main(["optimize", str(SCENARIOS / "smoke.toml"), "--out", str(tmp_path / "d"),
+                 "--fmu-dir", str(fmu_dir)]) == 2
+    err = capsys.readouterr().err
+    assert "no [optimize] section" in err and "docs/optimize.md" in err and "optimize.py" not in err, err
+    assert (ROOT / "docs" / "optimize.md").is_file()
+
+
 def test_optimize_says_the_units_of_the_optimum_constraints_and_convergence_axis(fmu_dir, tmp_path, capsys):
     """Values are printed with their SI unit from the variable table (f_a: N; ff_phase: rad), and
     convergence.png's y axis names the objective's unit."""
