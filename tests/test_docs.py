@@ -31,6 +31,29 @@ def test_every_cli_subcommand_in_the_readme_exists():
         assert cmd in sub, cmd
 
 
+def _layout_entry(readme: str, folder: str) -> str:
+    """The text of README's Layout entry for ``folder`` ("docs/"): its line and the indented lines after it."""
+    block = readme.split("## Layout", 1)[1].split("```", 2)[1]
+    lines = block.splitlines()
+    start = next(i for i, l in enumerate(lines) if l.startswith(folder + " "))
+    entry = [lines[start][len(folder):]]
+    for l in lines[start + 1:]:
+        if not l.startswith(" "):
+            break
+        entry.append(l)
+    return " ".join(entry)
+
+
+def test_readme_layout_lists_every_docs_file():
+    """Every docs/*.md (and docs' subfolders) is named in README's Layout entry for docs/."""
+    entry = _layout_entry((ROOT / "README.md").read_text(), "docs/")
+    listed = set(re.findall(r"[\w.-]+\.md|[\w.-]+/", entry))
+    present = {p.name for p in (ROOT / "docs").glob("*.md")} | {p.name + "/" for p in (ROOT / "docs").iterdir()
+                                                                 if p.is_dir()}
+    assert present - listed == set(), f"docs files missing from README's Layout: {sorted(present - listed)}"
+    assert listed - present == set(), f"README's Layout names docs files that do not exist: {sorted(listed - present)}"
+
+
 def test_run_py_help_works_without_a_venv():
     r = subprocess.run([sys.executable, str(ROOT / "run.py"), "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "python3 run.py paper" in r.stdout
