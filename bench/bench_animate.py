@@ -6,9 +6,9 @@ Without RESULTS_DIR it first runs scenarios/paper_experiment.toml in-process int
 (about 15 s).  Prints wall and CPU seconds, milliseconds per frame, peak memory and the GIF's size
 (one run, this machine's load), and the same for the paper job's clip (paper.CRAWL_CLIP).
 """
+import argparse
 import os
 import resource
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -28,9 +28,16 @@ def measure(results, out, **clip):
 
 
 def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("results", nargs="?", default=None, metavar="RESULTS_DIR",
+                    help="a run's --out folder (results.csv, summary.json); default: run "
+                         "scenarios/paper_experiment.toml in-process into a temporary folder first")
+    args = ap.parse_args()
+    if args.results is not None and not (Path(args.results) / "results.csv").is_file():
+        ap.error(f"{args.results}: no results.csv there (give a run's --out folder)")
     tmp = Path(tempfile.mkdtemp(prefix="bench_animate_"))
-    if len(sys.argv) > 1:
-        results = Path(sys.argv[1])
+    if args.results is not None:
+        results = Path(args.results)
     else:
         results = tmp / "experiment"
         run_scenario(SCENARIOS / "paper_experiment.toml", results, plots=False,

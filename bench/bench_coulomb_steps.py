@@ -4,12 +4,16 @@
 
 Prints milliseconds per step for 1 ms, 10 ms and 120 ms steps (one run, this machine's load).
 """
-import time, sys
-from fmus.worm_dynamics.model import WormDynamics
+import argparse
 import math
+import time
+
+from fmus.worm_dynamics.model import COULOMB, WormDynamics
+
+
 def run(h, T=6.0):
     m = WormDynamics()
-    m.friction_model = 0  # coulomb
+    m.friction_model = COULOMB
     m.initialize(0.0)
     n = int(round(T / h)); t0 = time.process_time()
     for i in range(n):
@@ -19,5 +23,16 @@ def run(h, T=6.0):
         m.mu1, m.mu2 = (1.0, 0.1) if hi else (0.1, 1.0)
         m.step(t, h)
     return (time.process_time() - t0) / n * 1e3, m.x1, m.events
-for h in (1e-3, 1e-2, 0.12):
-    print(h, "ms/step %.3f  x1 %.6f events %d" % run(h))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--stop-time", type=float, default=6.0, help="simulated seconds per step size (default 6)")
+    T = ap.parse_args().stop_time
+    for h in (1e-3, 1e-2, 0.12):
+        ms, x1, events = run(h, T)
+        print(f"step {h * 1e3:g} ms: {ms:.3f} ms per step (CPU), x1 = {x1:.6f} m, {events} events")
+
+
+if __name__ == "__main__":
+    main()
