@@ -46,9 +46,9 @@ def _pool_options(p) -> None:
                    help="run the points on a Dask cluster (tcp://host:8786), or 'local[:N]' for a LocalCluster")
 
 
-def _model_options(p, fmu_dir: dict) -> None:
+def _model_options(p, fmu_dir: dict, set_help=None) -> None:
     """--set, --fmu-dir and --in-process, as sweep, optimize and fit take them."""
-    p.add_argument("--set", action="append", metavar="COMPONENT.NAME=VALUE")
+    p.add_argument("--set", action="append", metavar="COMPONENT.NAME=VALUE", help=set_help)
     p.add_argument("--fmu-dir", **fmu_dir)
     p.add_argument("--in-process", action="store_true",
                    help="call pythonfmu FMUs' Python classes directly (bit-identical, faster; other FMUs use "
@@ -487,8 +487,10 @@ def make_parser():
     _pool_options(o)
     o.add_argument("--budget", type=_positive_int, default=None, help="most runs (default: [optimize] budget); below what history.csv "
                    "holds, the optimum is the best of the runs within the budget, with a note")
-    _model_options(o, fmu_dir)
-    o.add_argument("--progress", action="store_true", default=None)
+    _model_options(o, fmu_dir, set_help="override a parameter in every run (units allowed, as for run: "
+                                         "--set controller.p_ref_central_2='2.5 psi'; repeatable)")
+    o.add_argument("--progress", action="store_true", default=None,
+                   help="always show the progress bar (default: only on a terminal)")
     o.add_argument("--no-batch", action="store_true",
                    help="run the FMUs even where the batch engine applies (it is used by default when it does)")
     o.add_argument("--restart", action="store_true",
@@ -514,7 +516,8 @@ def make_parser():
                     help="fit only these columns (repeatable; default: every column in both, for a HIL log "
                          "fitted with its HIL scenario the sensors' columns)")
     ft.add_argument("--max-runs", type=_positive_int, default=None, help="most model runs (default 200)")
-    _model_options(ft, fmu_dir)
+    _model_options(ft, fmu_dir, set_help="override a parameter in every model run (units allowed, as for run; "
+                                          "repeatable)")
     ft.set_defaults(func=cmd_fit)
 
     a = sub.add_parser("analyze", help="analyses of the model (controllability, Section III-A)",
@@ -579,10 +582,13 @@ def make_parser():
 
     pp = sub.add_parser("paper", help="the paper end to end: build, validate, every scenario, report",
                         epilog="example: worm-cosim paper --out results/paper --quick")
-    pp.add_argument("--out", default="results/paper")
-    pp.add_argument("--fmu-dir", **fmu_dir)
+    pp.add_argument("--out", default="results/paper",
+                    help="folder for report.md and every scenario's results (default: results/paper)")
+    pp.add_argument("--fmu-dir", **dict(fmu_dir, help="an existing folder the three FMUs are built into and run "
+                                                       "from (default: $WORM_FMU_DIR, else build/fmus)"))
     pp.add_argument("--quick", action="store_true", help="sweep runs of 20 s instead of 60 s (labelled in report.md)")
-    pp.add_argument("--workers", type=_positive_int, default=None)
+    pp.add_argument("--workers", type=_positive_int, default=None,
+                    help="worker processes of the sweeps (default: all cores)")
     pp.set_defaults(func=cmd_paper)
 
     hl = sub.add_parser("hil", help="hardware in the loop: the controller FMU at the scenario's rate against a DAQ",

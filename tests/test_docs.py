@@ -54,6 +54,18 @@ def test_readme_layout_lists_every_docs_file():
     assert listed - present == set(), f"README's Layout names docs files that do not exist: {sorted(listed - present)}"
 
 
+# sweep's flags are another engineer's to document (--out, --set, --progress have no help there yet)
+UNCHECKED_HELP = {"sweep"}
+
+
+def test_every_flag_of_every_subcommand_has_a_help_text():
+    sub = next(a for a in make_parser()._actions if a.dest == "command").choices
+    assert {"optimize", "paper", "validate"} <= set(sub) - UNCHECKED_HELP
+    missing = {f"{name} {a.option_strings[-1]}" for name, p in sub.items() if name not in UNCHECKED_HELP
+               for a in p._actions if a.option_strings and not a.help}
+    assert missing == set(), f"flags without a help text: {sorted(missing)}"
+
+
 def test_run_py_help_works_without_a_venv():
     r = subprocess.run([sys.executable, str(ROOT / "run.py"), "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "python3 run.py paper" in r.stdout
