@@ -144,9 +144,14 @@ def cmd_scenario(args):
 def cmd_validate(args):
     from fmus.build import fmu_paths
 
-    from .validate import validate
+    from .scenario import _fmu_dir_origin
+    from .validate import find_fmu, validate
 
-    paths = args.fmu or [str(p) for p in fmu_paths(_fmu_dir(args))]
+    folder = _fmu_dir(args)
+    if args.fmu:  # files, or names looked up in --fmu-dir / $WORM_FMU_DIR / build/fmus
+        paths = [str(find_fmu(a, folder, _fmu_dir_origin(args.fmu_dir))) for a in args.fmu]
+    else:
+        paths = [str(p) for p in fmu_paths(folder)]
     bad = 0
     for path, problems in validate(paths).items():
         if problems:
@@ -427,9 +432,14 @@ def make_parser():
     sc.set_defaults(func=cmd_scenario)
 
     v = sub.add_parser("validate", help="check FMUs with fmpy, the project's rules and a load through their binary",
-                       epilog="example: worm-cosim validate build/fmus/controller.fmu")
-    v.add_argument("fmu", nargs="*", help="FMU files (default: the three built ones)")
-    v.add_argument("--fmu-dir", **fmu_dir)
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog="examples:\n  worm-cosim validate build/fmus/controller.fmu\n"
+                              "  worm-cosim validate controller pneumatics --fmu-dir build/fmus\n"
+                              "exit status: 0 no problems, 1 problems found, 2 error (an FMU not found)")
+    v.add_argument("fmu", nargs="*", help="FMU files, or names (controller, controller.fmu) looked up in --fmu-dir "
+                                          "(default: the three FMUs there)")
+    v.add_argument("--fmu-dir", **dict(fmu_dir, help="where FMU names and the default three are looked up, only "
+                                                      "there (default: $WORM_FMU_DIR, else build/fmus)"))
     v.set_defaults(func=cmd_validate)
 
     r = sub.add_parser("run", help="run one scenario", formatter_class=argparse.RawDescriptionHelpFormatter,

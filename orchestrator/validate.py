@@ -11,6 +11,8 @@ from pathlib import Path
 from typing import List
 from xml.etree import ElementTree
 
+from .errors import CosimError
+
 
 def project_rules(path: Path) -> List[str]:
     """Checks fmpy does not make: units everywhere, no execution tool, a linux64 binary, bounds typed."""
@@ -152,6 +154,29 @@ def _callbacks(logger):
     cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
     return cb
+
+
+def find_fmu(arg: str, folder: Path, origin: str = "") -> Path:
+    """An FMU given on validate's command line: a file, else a bare name (``controller`` or
+    ``controller.fmu``) looked up in ``folder`` (``--fmu-dir``, ``$WORM_FMU_DIR`` or build/fmus, named by
+    ``origin``); a CosimError naming where it looked otherwise."""
+    p = Path(arg)
+    if p.is_file():
+        return p
+    if p.is_dir():
+        raise CosimError(f"{arg} is a folder: give FMU files or names (worm-cosim validate --fmu-dir {arg} checks "
+                         f"the three FMUs in it)")
+    candidates = [p]
+    if p.parent == Path(".") and p.name:
+        candidates.append(folder / (p.name if p.suffix == ".fmu" else f"{p.name}.fmu"))
+    for c in candidates[1:]:
+        if c.is_file():
+            return c
+    where = (f"names are looked up in the folder given by {origin}" if origin else
+             f"names are looked up in {folder}, the default; --fmu-dir or WORM_FMU_DIR choose another folder")
+    raise CosimError(f"FMU {arg!r} not found (looked for {', '.join(str(c) for c in candidates)}; {where}); "
+                     "build the FMUs with `worm-cosim build" + (f" --out {folder}" if origin else "")
+                     + "`, or give the path to an .fmu")
 
 
 def validate(paths, load: bool = True) -> dict:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import re
+import shutil
 import zipfile
 from pathlib import Path
 
@@ -73,3 +74,42 @@ def test_a_model_description_missing_a_variable_is_said_plainly(fmus, tmp_path):
     problems = validate([dst])[str(dst)]
     assert problems and all("list index out of range" not in p for p in problems)
     assert any("a ScalarVariable is missing" in p for p in problems), problems
+
+
+# --------------------------------------------------------------------------- the command line
+def _cli(argv, capsys):
+    from orchestrator.cli import main
+
+    rc = main(argv)
+    out = capsys.readouterr()
+    return rc, out.out, out.err.strip()
+
+
+def test_validate_looks_names_up_in_the_fmu_folder_and_says_where(fmu_dir, tmp_path, monkeypatch, capsys):
+    """`validate controller` finds controller.fmu in --fmu-dir, $WORM_FMU_DIR or build/fmus (as --help says);
+    a name found nowhere is an error naming the places it looked."""
+    shutil.copytree(fmu_dir, tmp_path / "build" / "fmus")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("WORM_FMU_DIR", raising=False)
+    rc, out, err = _cli(["validate", "controller"], capsys)
+    assert rc == 0 and out == f"{Path('build') / 'fmus' / 'controller.fmu'}: no problems\n", (out, err)
+    rc, out, err = _cli(["validate", "controller.fmu", "pneumatics", "--fmu-dir", str(fmu_dir)], capsys)
+    assert rc == 0 and out.splitlines() == [f"{fmu_dir / 'controller.fmu'}: no problems",
+                                            f"{fmu_dir / 'pneumatics.fmu'}: no problems"], (out, err)
+    monkeypatch.setenv("WORM_FMU_DIR", str(fmu_dir))
+    rc, out, err = _cli(["validate", "worm_dynamics"], capsys)
+    assert rc == 0 and out == f"{fmu_dir / 'worm_dynamics.fmu'}: no problems\n", (out, err)
+    rc, out, err = _cli(["validate", "contoller"], capsys)
+    assert rc == 2 and out == "" and len(err.splitlines()) == 1, err
+    assert f"FMU 'contoller' not found (looked for contoller, {fmu_dir / 'contoller.fmu'}" in err, err
+    assert f"WORM_FMU_DIR={fmu_dir}" in err, err
+    monkeypatch.delenv("WORM_FMU_DIR")
+    rc, out, err = _cli(["validate", "contoller"], capsys)
+    assert rc == 2 and "build/fmus/contoller.fmu" in err and "--fmu-dir or WORM_FMU_DIR" in err, err
+    rc, out, err = _cli(["validate", "build/fmus"], capsys)
+    assert rc == 2 and "is a folder" in err and "--fmu-dir build/fmus" in err, err
+    from orchestrator.cli import make_parser
+
+    sub = next(a for a in make_parser()._actions if a.dest == "command").choices
+    text = sub["validate"].format_help()
+    assert "scenario" not in text and "names" in text, text
