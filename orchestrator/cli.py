@@ -431,11 +431,13 @@ def make_parser():
     sc.add_argument("--out", required=True, help="the scenario file to write")
     sc.set_defaults(func=cmd_scenario)
 
-    v = sub.add_parser("validate", help="check FMUs with fmpy, the project's rules and a load through their binary",
+    v = sub.add_parser("validate", help="check FMI 2.0 FMUs with fmpy, the project's rules and a load through "
+                                        "their binary",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog="examples:\n  worm-cosim validate build/fmus/controller.fmu\n"
                               "  worm-cosim validate controller pneumatics --fmu-dir build/fmus\n"
-                              "exit status: 0 no problems, 1 problems found, 2 error (an FMU not found)")
+                              "exit status: 0 no problems, 1 problems found, 2 error (an FMU not found, an FMI 3.0 "
+                              "FMU: docs/fmi3.md)")
     v.add_argument("fmu", nargs="*", help="FMU files, or names (controller, controller.fmu) looked up in --fmu-dir "
                                           "(default: the three FMUs there)")
     v.add_argument("--fmu-dir", **dict(fmu_dir, help="where FMU names and the default three are looked up, only "

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import zipfile
 from pathlib import Path
-from typing import List
+from typing import List, Optional
 from xml.etree import ElementTree
 
 from .errors import CosimError
@@ -156,6 +156,33 @@ def _callbacks(logger):
     return cb
 
 
+def fmi_version(path: Path) -> Optional[str]:
+    """The ``fmiVersion`` of an FMU's model description; None when it cannot be read (reported later)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            root = ElementTree.fromstring(z.read("modelDescription.xml"))
+    except (OSError, KeyError, zipfile.BadZipFile, ElementTree.ParseError):
+        return None
+    return root.get("fmiVersion")
+
+
+def refuse_other_versions(paths) -> None:
+    """A CosimError naming the FMUs that are not FMI 2.0 (validate's checks are written for FMI 2.0)."""
+    other = [(str(p), v) for p in paths if Path(p).is_file()
+             for v in [fmi_version(Path(p))] if v is not None and not v.startswith("2.")]
+    if not other:
+        return
+    versions = sorted({v for _, v in other})
+    fmi3 = all(v.startswith("3.") for v in versions)
+    one = len(other) == 1
+    what = ("an FMI 3.0 FMU" if one else "FMI 3.0 FMUs") if fmi3 else ("not an FMI 2.0 FMU" if one else
+                                                                      "not FMI 2.0 FMUs")
+    raise CosimError(
+        f"{', '.join(p for p, _ in other)} {'is' if one else 'are'} {what} (fmiVersion {', '.join(versions)}): "
+        f"validate checks FMI 2.0 FMUs"
+        + ("; see docs/fmi3.md for how the FMI 3.0 FMUs are checked (tests/test_fmi3.py)" if fmi3 else ""))
+
+
 def find_fmu(arg: str, folder: Path, origin: str = "") -> Path:
     """An FMU given on validate's command line: a file, else a bare name (``controller`` or
     ``controller.fmu``) looked up in ``folder`` (``--fmu-dir``, ``$WORM_FMU_DIR`` or build/fmus, named by
@@ -180,9 +207,10 @@ def find_fmu(arg: str, folder: Path, origin: str = "") -> Path:
 
 
 def validate(paths, load: bool = True) -> dict:
-    """{path: [problems]} for every FMU given."""
+    """{path: [problems]} for every FMU given; a CosimError for an FMU that is not FMI 2.0."""
     from fmpy.validation import validate_fmu
 
+    refuse_other_versions(paths)
     out = {}
     for p in paths:
         p = Path(p)

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator.validate import validate
+from tests.conftest import ROOT
 
 
 def _variant(src: Path, dst: Path, edit_md=None, edit_binary=None) -> Path:
@@ -85,6 +86,22 @@ def _cli(argv, capsys):
     return rc, out.out, out.err.strip()
 
 
+def test_validate_refuses_an_fmi3_fmu_and_points_to_docs_fmi3(fmus, tmp_path, capsys):
+    """An FMI 3.0 FMU is named as such (exit 2), not blamed for a missing binaries/linux64/ binary."""
+    from fmus.build import build
+
+    build(tmp_path, names=["controller"], log=lambda *a: None, fmi=3)
+    fmu3 = tmp_path / "fmi3" / "controller.fmu"
+    for argv in (["validate", str(fmu3)], ["validate", str(fmus["pneumatics"]), str(fmu3)],
+                 ["validate", "controller", "--fmu-dir", str(fmu3.parent)]):
+        rc, out, err = _cli(argv, capsys)
+        assert rc == 2 and out == "" and len(err.splitlines()) == 1, (argv, rc, out, err)
+        assert f"{fmu3} is an FMI 3.0 FMU (fmiVersion 3.0): validate checks FMI 2.0 FMUs; see docs/fmi3.md" in err, err
+        assert "binaries/linux64" not in err and str(fmus["pneumatics"]) not in err, err
+    doc = " ".join((ROOT / "docs" / "fmi3.md").read_text().split())
+    assert "given an FMI 3.0 FMU, `worm-cosim validate` names it as one, points here and exits 2" in doc
+
+
 def test_validate_looks_names_up_in_the_fmu_folder_and_says_where(fmu_dir, tmp_path, monkeypatch, capsys):
     """`validate controller` finds controller.fmu in --fmu-dir, $WORM_FMU_DIR or build/fmus (as --help says);
     a name found nowhere is an error naming the places it looked."""
@@ -112,4 +129,4 @@ def test_validate_looks_names_up_in_the_fmu_folder_and_says_where(fmu_dir, tmp_p
 
     sub = next(a for a in make_parser()._actions if a.dest == "command").choices
     text = sub["validate"].format_help()
-    assert "scenario" not in text and "names" in text, text
+    assert "scenario" not in text and "names" in text and "FMI 3.0" in text, text
