@@ -13,7 +13,7 @@ import pytest
 from orchestrator.errors import ScenarioError
 from orchestrator.hil.daq import SoftPwm, Tick, parse_hil
 from orchestrator.hil.logwriter import RingLog, read_log
-from orchestrator.hil.pacing import LatencyStats, Pacer
+from orchestrator.hil.pacing import LatencyStats, Pacer, timing_headline
 from orchestrator.hil.safety import Safety
 from orchestrator.scenario import load_scenario
 
@@ -273,6 +273,24 @@ def test_latency_stats_summary():
 
 
 
+def test_the_warm_up_is_the_first_ticks_of_the_grid_as_the_safety_rules_count_it():
+    """81 ticks skipped at the start (a slow first wake-up): the warm-up (0.1 s = ticks 0-99) holds the
+    records of ticks 81-99 only, and a late tick at t = 0.108 s, one the overrun rule may trip on, is in
+    the statistics the headline prints (it was left out when the warm-up counted the first 100 records)."""
+    st = LatencyStats(1000)
+    st.n = 900
+    st.index[:900] = np.arange(81, 981)          # ticks 0-80 skipped, then every tick
+    st.late[:900] = 100_000                      # 100 us
+    st.late[108 - 81] = 1_859_000                # tick 108 (t = 0.108 s): 1859 us late
+    st.late[90 - 81] = 5_000_000                 # tick 90, in the warm-up: 5000 us late
+    s = st.summary(1e-3, warmup_ticks=100)
+    assert s["warmup_ticks_excluded"] == 19 and s["warmup_s"] == pytest.approx(0.1)
+    assert s["warmup_lateness_us"]["max"] == pytest.approx(5000.0)
+    assert s["lateness_us"]["max"] == pytest.approx(1859.0)
+    assert "warm-up (first 0.1 s, 19 ticks, not in the above) lateness max 5000 us" in timing_headline(s)
+    assert "max 1859 us" in timing_headline(s)
+
+
 def test_wall_clock_headline_says_the_warmup_max_and_the_max_gap(tmp_path, capsys, monkeypatch):
     """`worm-cosim hil --daq emulated` on the wall clock: the printed headline carries every timing
     figure of summary.json's hil.timing, the warm-up's max lateness (its ticks are not in the
@@ -294,7 +312,7 @@ def test_wall_clock_headline_says_the_warmup_max_and_the_max_gap(tmp_path, capsy
     assert main(["hil", str(SCENARIO), "--daq", "emulated", "--duration", "1", "--out", str(out)]) == 0
     head = capsys.readouterr().out.splitlines()[0]
     assert head == ("hil_gait on emulated: completed; 1000 ticks of 1 ms, lateness p50 550 us, p99 990 us, "
-                    "p99.9 998 us, max 999 us, warm-up (first 100 ticks, not in the above) lateness max 4321 us, "
+                    "p99.9 998 us, max 999 us, warm-up (first 0.1 s, 100 ticks, not in the above) lateness max 4321 us, "
                     f"max gap between ticks 6789 us, 2 skipped, 3 overruns; results in {out}"), head
     # without a warm-up (none configured) there is nothing to say about it; the gap still is said
     tm = st.summary(1e-3)

@@ -602,7 +602,7 @@ def _loop(sc: Scenario, cfg: HilConfig, be: DaqBackend, comps, master, safety: S
     hold_until = -1
     wd = False
     written = duties
-    late_arr, exec_arr = stats.late, stats.exec_ns
+    late_arr, exec_arr, index_arr = stats.late, stats.exec_ns, stats.index
     while True:
         be.wait(tick)
         if _STOP:
@@ -701,6 +701,7 @@ def _loop(sc: Scenario, cfg: HilConfig, be: DaqBackend, comps, master, safety: S
         seq += 1
         n = stats.n
         late_arr[n] = tick.late_ns
+        index_arr[n] = k
         end = mono()
         exec_prev = end - tick.wake_ns
         exec_arr[n] = exec_prev

@@ -207,6 +207,9 @@ class LatencyStats:
     def __init__(self, n_max: int):
         self.late = np.zeros(max(1, n_max), dtype=np.int64)
         self.exec_ns = np.zeros(max(1, n_max), dtype=np.int64)
+        # each record's tick index (its deadline's place on the grid; a skipped tick has no record):
+        # the warm-up is the ticks of the first ``warmup`` seconds, as the safety rules count it
+        self.index = np.arange(max(1, n_max), dtype=np.int64)
         self.n = 0
         self.skipped = 0
         self.overruns = 0
@@ -215,7 +218,10 @@ class LatencyStats:
         self.last_wake = 0
 
     def summary(self, period_s: float, warmup_ticks: int = 0, lockstep: bool = False) -> dict:
-        """Statistics of the ticks after the first ``warmup_ticks`` (those are reported apart).
+        """Statistics of the ticks after the first ``warmup_ticks`` of the grid (the records of ticks
+        with a lower index, those of the first ``warmup`` seconds, are reported apart: the ticks the
+        safety rules do not trip on; ticks skipped at the start shorten the warm-up's records, they do
+        not push it later).
 
         ``lockstep``: the clock was the tick count, no wall clock: the counts only, and a note saying
         no timing was measured (lateness, execution time and gaps would be zeros or meaningless)."""
@@ -223,12 +229,13 @@ class LatencyStats:
         if lockstep:
             return {"clock": "lockstep", "note": LOCKSTEP_NOTE, "ticks": int(n), "period_us": period_s * 1e6,
                     "skipped_ticks": int(self.skipped), "daq_late_reports": int(self.daq_late)}
-        w = min(max(0, warmup_ticks), n)
+        w = int(np.searchsorted(self.index[:n], max(0, warmup_ticks)))  # records of ticks before the warm-up's end
         late = self.late[w:n] / 1e3
         ex = self.exec_ns[w:n] / 1e3
         out = {"ticks": int(n), "period_us": period_s * 1e6, "skipped_ticks": int(self.skipped),
                "overruns": int(self.overruns), "daq_late_reports": int(self.daq_late),
-               "max_gap_us": self.max_gap_ns / 1e3, "warmup_ticks_excluded": int(w)}
+               "max_gap_us": self.max_gap_ns / 1e3, "warmup_ticks_excluded": int(w),
+               "warmup_s": max(0, warmup_ticks) * period_s}
         if w:
             wl = self.late[:w] / 1e3
             out["warmup_lateness_us"] = {"max": float(wl.max()), "mean": float(wl.mean())}
@@ -260,7 +267,8 @@ def timing_headline(tm: dict) -> str:
     parts = [f"lateness p50 {late.get('p50', nan):.0f} us, p99 {late.get('p99', nan):.0f} us, "
              f"p99.9 {late.get('p99.9', nan):.0f} us, max {late.get('max', nan):.0f} us"]
     if "warmup_lateness_us" in tm:
-        parts.append(f"warm-up (first {tm.get('warmup_ticks_excluded', 0)} ticks, not in the above) "
+        during = f"first {tm['warmup_s']:g} s, " if "warmup_s" in tm else "first "
+        parts.append(f"warm-up ({during}{tm.get('warmup_ticks_excluded', 0)} ticks, not in the above) "
                      f"lateness max {tm['warmup_lateness_us']['max']:.0f} us")
     if "max_gap_us" in tm:
         parts.append(f"max gap between ticks {tm['max_gap_us']:.0f} us")
