@@ -166,8 +166,11 @@ def cmd_run(args):
                        progress=args.progress,
                        fmu_dir=args.fmu_dir)
     s = res.summary
+    from .scenario import STALE_PRINTED
+
     for w in s.get("warnings", []):
-        print(f"worm-cosim run: warning: {w}", file=sys.stderr)
+        if w not in STALE_PRINTED:  # (those were said when the scenario was loaded)
+            print(f"worm-cosim run: warning: {w}", file=sys.stderr)
     if s["status"] != "completed":
         print(f"{s['scenario']}: {s['status']} at t = {s['end_time_s']:.3f} s after {s['steps_done']} steps; "
               f"the results up to there are in {args.out}", file=sys.stderr)

@@ -378,7 +378,7 @@ def _resolve_fmu(value, base: Path, dirs: List[Path], path, line, comp, origin: 
 _ZIP_NAMES: Dict[tuple, List[str]] = {}  # file_key(FMU) -> the names in its archive
 
 
-def _check_binary(info: ModelInfo, comp, path, line, key=None) -> None:
+def _check_binary(info: ModelInfo, comp, path, line, key=None, warnings: Optional[List[str]] = None) -> None:
     """The FMU holds a binary for this platform under its modelIdentifier (else fmpy fails obscurely later)."""
     import platform
     import sys
@@ -399,12 +399,59 @@ def _check_binary(info: ModelInfo, comp, path, line, key=None) -> None:
             if len(_ZIP_NAMES) > 64:
                 _ZIP_NAMES.clear()
             _ZIP_NAMES[key] = names
+    _check_sources(info, names, comp, warnings)
     if want not in names:
         have = [n for n in names if n.startswith("binaries/linux64/") and n.endswith(".so")]
         found = f"it holds {', '.join(have)}, which does not match modelIdentifier " \
                 f"{info.model_identifier!r}" if have else "it has no binaries/linux64/ folder"
         raise ScenarioError(f"component {comp!r}: {info.path.name} has no {want} ({found}); rebuild the FMU "
                             f"(`worm-cosim build`) or give an FMU with a Linux x86_64 binary", path, line)
+
+
+_PACKAGE = re.compile(r"resources/(_worm_(\w+)_[0-9a-f]{10})/")
+_CURRENT: Dict[str, Optional[str]] = {}  # model -> the package name this checkout's sources give it
+STALE_PRINTED: set = set()  # the stale-FMU warnings already printed on stderr (``cmd_run`` skips them)
+
+
+def current_package(model: str) -> Optional[str]:
+    """The package name (``fmus.build.package_name``: the model and a digest of the sources it ships)
+    a ``worm-cosim build`` of this checkout gives the FMU of ``model`` (``worm_dynamics_n5`` too), or
+    None for a model this checkout does not build."""
+    if model not in _CURRENT:
+        from fmus import MODELS
+        from fmus.build import package_name, sources
+
+        seg = re.fullmatch(r"worm_dynamics_n(\d+)", model)
+        name, segments = ("worm_dynamics", int(seg.group(1))) if seg else (model, 2)
+        try:
+            _CURRENT[model] = package_name(model, sources(name, segments)) if name in MODELS else None
+        except (OSError, ValueError):
+            _CURRENT[model] = None
+    return _CURRENT[model]
+
+
+def _check_sources(info: ModelInfo, names, comp, warnings: Optional[List[str]] = None) -> None:
+    """One of this project's FMUs built from other model sources than this checkout's (e.g. build/fmus
+    left from before a ``git pull``): a warning on stderr, once per FMU, and in the scenario's
+    warnings (its results would not be those of this code: the batch engine, ``--in-process`` and the
+    docs run the checkout's models).  FMUs this project did not build are not looked at."""
+    import sys
+
+    found = next((m for m in map(_PACKAGE.match, names) if m), None)
+    if found is None:
+        return
+    shipped, model = found.group(1), found.group(2)
+    current = current_package(model)
+    if current is None or current == shipped:
+        return
+    msg = (f"component {comp!r}: {info.path} was built from other model sources than this checkout's "
+           f"(it ships {shipped}, a build now gives {current}): its results are not this code's (the batch "
+           f"engine and --in-process run this checkout's models); rebuild it with `worm-cosim build`")
+    if msg not in STALE_PRINTED:
+        STALE_PRINTED.add(msg)
+        print(f"worm-cosim: warning: {msg}", file=sys.stderr)
+    if warnings is not None:
+        warnings.append(msg)
 
 
 def _finite_time(value, where: str, unit_ok=("s",)):
@@ -493,6 +540,7 @@ def load_scenario(source, overrides: Optional[Mapping[str, object]] = None,
                             f"{_close(execution, EXECUTIONS)}", *where("simulation", "execution"))
 
     # ------------------------------------------------------------ components
+    warnings: List[str] = []  # e.g. an FMU built from other sources, a connection to a side with no unit
     comps_raw = raw.get("components", {})
     if not isinstance(comps_raw, dict) or not comps_raw:
         raise ScenarioError("no [components.NAME] tables", path)
@@ -513,7 +561,7 @@ def load_scenario(source, overrides: Optional[Mapping[str, object]] = None,
             info = read_model_info(fmu, key=key)
         except ValueError as exc:
             raise ScenarioError(f"component {name!r}: {exc}", path, cline) from None
-        _check_binary(info, name, path, lines.find(table, "fmu") or cline, key=key)
+        _check_binary(info, name, path, lines.find(table, "fmu") or cline, key=key, warnings=warnings)
         if not isinstance(spec.get("parameters", {}), dict):
             raise ScenarioError(f"component {name!r}: parameters must be a table "
                                 f"([components.{name}.parameters])", path, lines.find(table, "parameters") or cline)
@@ -527,7 +575,6 @@ def load_scenario(source, overrides: Optional[Mapping[str, object]] = None,
 
     # ----------------------------------------------------------- connections
     connections = []
-    warnings: List[str] = []
     conns_raw = raw.get("connections", [])
     if not isinstance(conns_raw, list):
         raise ScenarioError("connections must be a list of tables: [[connections]] from = ... to = ...", path,
