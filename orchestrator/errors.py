@@ -15,7 +15,7 @@ class ScenarioError(CosimError):
     """A scenario file is wrong: names the file, the line where known, and the fix."""
 
     def __init__(self, message: str, path=None, line: Optional[int] = None):
-        self.path, self.line = path, line
+        self.path, self.line, self.message = path, line, message
         where = ""
         if path is not None:
             where = f"{path}:{line}: " if line else f"{path}: "

@@ -190,6 +190,61 @@ def check_sweep(scenario, keys, finals, overrides) -> None:
                             *_at(scenario, "sweep.plot", "z"))
 
 
+def _value_key(value):
+    try:
+        hash(value)
+        return type(value), value
+    except TypeError:  # a list or a table given as a value: refused below, by its text
+        return type(value), repr(value)
+
+
+def check_points(scenario, keys, points, source=None, overrides=None, fmu_dir=None) -> None:
+    """Every point's values pass the loader's checks (units, dimension, bounds, choices), before any
+    point runs: the first bad one is one line naming the file and the line of its key in
+    [sweep.parameters] (``FILE:LINE: [sweep.parameters] "KEY": VALUE: why``), not a failure per point
+    that blames a ``--set`` the user never gave.  A swept ``simulation.*`` key is checked with the
+    scenario it makes (``source`` and ``overrides`` loaded with its values: stop_time after start_time,
+    a whole number of steps, ...), once per distinct combination of those values."""
+    from .scenario import _check_parameter
+
+    def refuse(key, value, why):
+        raise ScenarioError(f"[sweep.parameters] \"{key}\": {value!r}: {why}", *_at(scenario, "sweep.parameters", key))
+
+    seen = set()
+    sim_keys = [k for k in keys if any(t.strip().startswith("simulation.") for t in k.split(","))]
+    for point in points:
+        for key in keys:
+            value = point[key]
+            tag = (key, _value_key(value))
+            if tag in seen or key in sim_keys:
+                continue
+            seen.add(tag)
+            for target in key.split(","):
+                comp, var = target.strip().split(".", 1)
+                spec = scenario.components[comp]
+                try:
+                    _check_parameter(comp, spec.info, var, value, None, None)
+                except ScenarioError as exc:
+                    refuse(key, value, exc.message)
+    if not sim_keys or source is None:
+        return
+    combos = set()
+    for point in points:
+        combo = tuple(_value_key(point[k]) for k in sim_keys)
+        if combo in combos:
+            continue
+        combos.add(combo)
+        ov = dict(overrides or {})
+        ov.update(_overrides({k: point[k] for k in sim_keys}))
+        try:
+            load_scenario(source, ov, fmu_dir)
+        except ScenarioError as exc:
+            # the key whose value the loader blames (its --set form), else the first simulation key
+            blamed = next((k for k in sim_keys for t in k.split(",")
+                           if isinstance(exc.path, str) and exc.path.startswith(f"--set {t.strip()}=")), sim_keys[0])
+            refuse(blamed, point[blamed], exc.message)
+
+
 def _fmu_ids(scenario) -> Dict[str, str]:
     """Each component's FMU code: the hash pythonfmu names, else the file's own."""
     import hashlib
@@ -391,8 +446,9 @@ def engine_of(source, overrides=None, fmu_dir=None, batch: Optional[bool] = None
               scheduler: Optional[str] = None) -> Tuple[bool, str]:
     """(batch engine?, reason it is not) for a sweep, as ``run_sweep`` decides it."""
     scenario = load_scenario(source, overrides, fmu_dir)
-    keys, _ = points_of(scenario)
+    keys, points = points_of(scenario)
     check_sweep(scenario, keys, _finals(scenario), overrides)  # a mistake is one line, before any engine's
+    check_points(scenario, keys, points, source, overrides, fmu_dir)
     reason = batch_reason(scenario, keys, None if batch else scheduler)
     return (not reason if batch is None else bool(batch) and not reason), reason
 
@@ -475,6 +531,7 @@ def run_sweep(source, out_dir, workers: Optional[int] = None, overrides=None, fm
     keys, points = points_of(scenario)
     finals = _finals(scenario)
     check_sweep(scenario, keys, finals, overrides)
+    check_points(scenario, keys, points, source, overrides, fmu_dir)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ScenarioError(f"--out {out} is a file, not a folder")

@@ -350,3 +350,39 @@ def test_stderr_says_which_engine_runs_whatever_the_flags(fmu_dir, tmp_path, cap
     err = capsys.readouterr().err
     assert line in err, err
     assert err.count("sweep: batch engine") + err.count("sweep: FMUs") == 1, err
+
+
+@pytest.mark.parametrize("line, shown, why", [
+    ('"controller.p_ref_central_2" = ["2.5 psi", "2.5 psii"]', "'2.5 psii'", "unknown unit 'psii'"),
+    ('"controller.p_ref_central_2" = ["2.5 psi", "2 kg"]', "'2 kg'", "is in kg, but the variable is in Pa"),
+    ('"worm_dynamics.m1" = [0.1, -0.1]', "-0.1", "is outside its bounds"),
+    ('"worm_dynamics.m1,worm_dynamics.m2" = [0.1, -0.1]', "-0.1", "is outside its bounds"),
+    ('"worm_dynamics.friction_model" = ["coulomb", "coulmb"]', "'coulmb'", "is not one of"),
+    ('"simulation.stop_time" = [1.0, "1 kg"]', "'1 kg'", "is not a time"),
+    ('"simulation.stop_time" = [1.0, 1.0005]', "1.0005", "is not a whole number of step_size"),
+])
+def test_a_bad_value_in_a_sweep_list_is_one_line_naming_its_file_and_line_before_any_point_runs(
+        fmu_dir, tmp_path, capsys, line, shown, why):
+    """Each point's values get the loader's checks (units, dimension, bounds, choices, the run's
+    steps) when the sweep starts, also for a [sweep] inherited through `extends`: one line naming the
+    file, the line of the key and the value, exit 2, no --out written; not a failure per point that
+    blames a --set the user never gave."""
+    from orchestrator import ScenarioError
+    from orchestrator.cli import main
+
+    base = (tmp_path / "base.toml").resolve()
+    base.write_text(f'extends = "{SCENARIOS / "paper_experiment.toml"}"\n[simulation]\nstop_time = 2\n'
+                    f'[sweep]\nkind = "grid"\n[sweep.parameters]\n"controller.protrusion_time" = [1.0, 1.6]\n'
+                    f'{line}\n[sweep.outputs]\nfinal = ["worm_dynamics.x1"]\n')
+    child = tmp_path / "child.toml"
+    child.write_text('extends = "base.toml"\n[simulation]\nname = "child"\n')
+    key = line.split(" = ")[0]
+    head = f"{base}:8: [sweep.parameters] {key}: {shown}: "
+    for out in ("a", "b"):
+        with pytest.raises(ScenarioError) as e:
+            run_sweep(child, tmp_path / out, workers=1, fmu_dir=fmu_dir, batch=out == "a")
+        assert str(e.value).startswith(head) and why in str(e.value) and "--set" not in str(e.value), str(e.value)
+    assert main(["sweep", str(child), "--out", str(tmp_path / "cli"), "--fmu-dir", str(fmu_dir)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and head in err[0] and why in err[0] and "--set" not in err[0], err
+    assert not any((tmp_path / out).exists() for out in ("a", "b", "cli"))
