@@ -532,6 +532,10 @@ def run_sweep(source, out_dir, workers: Optional[int] = None, overrides=None, fm
     finals = _finals(scenario)
     check_sweep(scenario, keys, finals, overrides)
     check_points(scenario, keys, points, source, overrides, fmu_dir)
+    if batch:  # refused before the folder is made or written: a refusal leaves --out as it was
+        reason = batch_reason(scenario, keys)
+        if reason:
+            raise ScenarioError(f"--batch: {reason}", scenario.path)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ScenarioError(f"--out {out} is a file, not a folder")
@@ -549,7 +553,11 @@ def run_sweep(source, out_dir, workers: Optional[int] = None, overrides=None, fm
         old = old_meta.get("fingerprint") if isinstance(old_meta, dict) else None
         # a table written before the execution mode left the identity: its fingerprint has it
         if old != fp and old != fingerprint(scenario, keys, points, finals):
-            if not restart:
+            if not restart and not _done(table):  # no finished point to lose (a header, failed rows)
+                import sys
+
+                print(f"sweep: {table} holds no finished point of another sweep; overwritten", file=sys.stderr)
+            elif not restart:
                 why = identity_difference(old_meta.get("identity") if isinstance(old_meta, dict) else None, parts)
                 raise ScenarioError(
                     f"{table} holds the points of a different sweep ("
@@ -610,9 +618,7 @@ def _run_points(scenario, out, table, keys, points, finals, done, todo, workers,
             writer.writerow(row)
             fh.flush()
 
-        reason = batch_reason(scenario, keys, None if batch else scheduler)
-        if batch and reason:
-            raise ScenarioError(f"--batch: {reason}", scenario.path)
+        reason = batch_reason(scenario, keys, None if batch else scheduler)  # --batch: refused by run_sweep
         batch = not reason if batch is None else bool(batch)
         if batch:
             n_chunks = max(1, min(workers, len(todo)))

@@ -386,3 +386,34 @@ def test_a_bad_value_in_a_sweep_list_is_one_line_naming_its_file_and_line_before
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and head in err[0] and why in err[0] and "--set" not in err[0], err
     assert not any((tmp_path / out).exists() for out in ("a", "b", "cli"))
+
+
+def test_a_refused_batch_sweep_writes_nothing_and_a_table_without_a_finished_row_is_overwritten(
+        fmu_dir, tmp_path, capsys):
+    """`sweep S --out J --batch --set simulation.algorithm=jacobi` is refused (exit 2) before J is made,
+    so the next correct `sweep S --out J` runs; and a folder whose sweep.csv holds no finished row (a
+    header only, as an older refusal left it, or failed rows) is not "a different sweep" to refuse: it
+    is overwritten, saying so on stderr."""
+    from orchestrator.cli import main
+
+    sc = small(tmp_path, stop=0.1, num=1)
+    out = tmp_path / "j"
+    args = ["sweep", str(sc), "--out", str(out), "--workers", "1", "--fmu-dir", str(fmu_dir)]
+    assert main(args + ["--batch", "--set", "simulation.algorithm=jacobi"]) == 2
+    err = capsys.readouterr().err
+    assert "--batch: " in err and not out.exists(), err
+    assert main(args) == 0
+    assert "overwritten" not in capsys.readouterr().err
+    assert len(table(out / "sweep.csv")) == 2
+    for rows in ("", "0,0.1,0.0,,failed,RuntimeError: x,0.0\n"):   # no finished row, of another sweep
+        header = (out / "sweep.csv").read_text().splitlines()[0]
+        (out / "sweep.csv").write_text(header + "\n" + rows)
+        (out / "sweep.json").write_text(json.dumps({"fingerprint": "another sweep's"}))
+        assert main(args) == 0
+        err = capsys.readouterr().err
+        assert f"{out / 'sweep.csv'} holds no finished point of another sweep; overwritten" in err, err
+        assert [r["status"] for r in table(out / "sweep.csv").values()] == ["ok", "ok"]
+    # a finished row of another sweep is still refused
+    (out / "sweep.json").write_text(json.dumps({"fingerprint": "another sweep's"}))
+    assert main(args) == 2
+    assert "different sweep" in capsys.readouterr().err
