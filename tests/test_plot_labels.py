@@ -11,6 +11,7 @@ from orchestrator import run_scenario
 from orchestrator.analysis import sweeps, timeseries
 from orchestrator.recorder import Result
 from orchestrator.scenario import load_scenario
+from orchestrator.sweep import run_sweep
 from tests.conftest import SCENARIOS
 
 
@@ -160,3 +161,78 @@ def test_grid_heatmap_ticks_have_three_significant_digits_and_a_title_with_stop_
 def test_the_runs_length_follows_a_swept_stop_time(swept, text):
     rows = [{"simulation.stop_time": repr(v)} for v in swept]
     assert sweeps.run_length_text(rows, _sweep_scenario()) == text
+
+
+SWEPT = f'''extends = "{SCENARIOS / 'paper_experiment.toml'}"
+[simulation]
+stop_time = 2
+[sweep]
+kind = "grid"
+[sweep.parameters]
+"controller.protrusion_time" = [1.0, 1.6]
+"controller.p_ref_central_2" = ["2.5 psi", "3 psi"]
+[sweep.outputs]
+final = ["worm_dynamics.x1"]
+'''
+
+
+@pytest.mark.parametrize("kind", ["curve", "heatmap"])
+def test_a_sweeps_plot_names_the_sweep_and_its_set_changes_with_units_on_axes_and_legend(
+        fmu_dir, tmp_path, kind):
+    """A [sweep.plot] without a title: the title names the sweep (scenario name, "sweep of Z over X,
+    GROUP"), not the base scenario's description, with the runs' length and the --set changes on a
+    line of their own; axes say the FMU's unit, pressures in psi (as the experiment's plots); the
+    groups' legend says each value in ~4 significant digits and its unit, not the SI float."""
+    import matplotlib.pyplot as plt
+
+    from orchestrator.sweep import read_table
+
+    axis = "group" if kind == "curve" else "y"
+    src = tmp_path / "swept.toml"
+    src.write_text(SWEPT + f'[sweep.plot]\nkind = "{kind}"\nz = "worm_dynamics.x1"\n'
+                   + (f'x = "controller.protrusion_time"\n{axis} = "controller.p_ref_central_2"\n' if kind == "curve"
+                      else f'x = "controller.p_ref_central_2"\n{axis} = "controller.protrusion_time"\n'))
+    changes = {"controller.p_ref_rear_2": "1.3 psi", "simulation.execution": "in-process"}
+    table = run_sweep(src, tmp_path / "out", workers=1, fmu_dir=fmu_dir, overrides=changes)
+    sc = load_scenario(src, changes, fmu_dir)
+    rows = read_table(table)
+    assert {float(r["controller.p_ref_central_2"]) for r in rows} == {2.5 * 6894.757293168361, 3 * 6894.757293168361}
+    fig = sweeps.sweep_figure(rows, sc)
+    try:
+        fig.canvas.draw()
+        ax = fig.axes[0]
+        title = ax.get_title()
+        head, _, tail = title.partition("\n--set ")
+        over = ("controller.protrusion_time, controller.p_ref_central_2" if kind == "curve"
+                else "controller.p_ref_central_2, controller.protrusion_time")
+        assert head.replace("\n", " ") == f"paper_experiment: sweep of worm_dynamics.x1 over {over} (runs of 2 s)"
+        assert tail == "controller.p_ref_rear_2=1.3 psi", title   # --in-process: same bits, not named
+        assert "Paper experiment" not in title and "75 s" not in title
+        t, f = _extent(ax.title, fig), fig.bbox
+        assert t.x0 >= f.x0 and t.x1 <= f.x1 and t.y1 <= f.y1  # not clipped
+        if kind == "curve":
+            assert ax.get_xlabel() == "controller.protrusion_time [s]"
+            assert ax.get_ylabel() == "worm_dynamics.x1 [m]"
+            assert [t.get_text() for t in ax.get_legend().get_texts()] == [
+                "controller.p_ref_central_2 = 2.5 psi", "controller.p_ref_central_2 = 3 psi"]
+        else:
+            assert ax.get_xlabel() == "controller.p_ref_central_2 [psi]"
+            assert ax.get_ylabel() == "controller.protrusion_time [s]"
+            assert [l.get_text() for l in ax.get_xticklabels()] == ["2.5", "3"]
+            assert fig.axes[1].get_ylabel() == "worm_dynamics.x1 [m]"   # the colour bar
+    finally:
+        plt.close(fig)
+    # a title of the scenario's own is kept, and followed by the changes too
+    sc.sweep["plot"]["title"] = "x1 after {stop_time:g} s"
+    fig = sweeps.sweep_figure(rows, sc)
+    try:
+        assert fig.axes[0].get_title() == "x1 after 2 s\n--set controller.p_ref_rear_2=1.3 psi"
+    finally:
+        plt.close(fig)
+
+
+def test_a_sweeps_legend_values_have_four_significant_digits_and_names_stay_names():
+    sc = SimpleNamespace(components={})
+    assert sweeps.value_text(sc, "controller.ff_bias", "20684.271879505082") == "2.068e+04"
+    assert sweeps.value_text(sc, "simulation.stop_time", "0.30000000000000004") == "0.3 s"
+    assert sweeps.value_text(sc, "worm_dynamics.friction_model", "coulomb") == "coulomb"

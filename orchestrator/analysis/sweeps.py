@@ -1,7 +1,6 @@
 """Sweep tables: a heatmap (Fig. 4b) or curves (Fig. 4c), and the numbers the paper's claims need."""
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
@@ -64,18 +63,69 @@ def run_length_text(rows, scenario) -> str:
     return f"runs of {scenario.stop_time - scenario.start_time:g} s"
 
 
+def what_is_swept(spec, scenario) -> str:
+    """The sweep a plot shows, named: ``"NAME: sweep of Z over X"`` (``over X, Y`` for a heatmap,
+    ``, GROUP`` for the curves' groups)."""
+    over = [spec["x"]] + [spec[k] for k in ("y", "group") if spec.get(k) and
+                          (k == "group" or spec.get("kind") == "heatmap")]
+    return f"{scenario.name}: sweep of {spec['z']} over {', '.join(over)}"
+
+
 def title_of(spec, rows, scenario) -> str:
-    """The plot's title: ``[sweep.plot] title`` (``{stop_time:g}`` filled in), else the scenario's
-    description; followed by the runs' length unless the title says it (``{stop_time}``), since a
-    description may name the parent scenario's length (``..., 75 s``)."""
+    """The plot's title: ``[sweep.plot] title`` (``{stop_time:g}`` filled in), else what is swept
+    (:func:`what_is_swept`; the scenario's description is the base run's, not the sweep's), followed
+    by the runs' length unless the title says it (``{stop_time}``)."""
     fmt = {"stop_time": scenario.stop_time - scenario.start_time}
-    raw = str(spec.get("title", scenario.description or scenario.name))
-    title = raw.format(**fmt)
-    if "{stop_time" in raw:
+    raw = str(spec.get("title", what_is_swept(spec, scenario)))
+    title = raw.format(**fmt) if "title" in spec else raw
+    if "{stop_time" in raw and "title" in spec:
         return title
-    if "title" not in spec:  # a description's own length (", 75 s") is the parent scenario's: replaced
-        title = re.sub(r",\s*[0-9.]+\s*s$", "", title)
     return f"{title} ({run_length_text(rows, scenario)})"
+
+
+DIGITS = 4  # significant digits of a value in a legend
+
+
+def unit_of(scenario, key: str):
+    """The unit the FMU declares for a swept key or an output (a linked key: its first parameter's;
+    ``s`` for the swept simulation times); None for names, Booleans and undeclared units."""
+    target = key.split(",")[0].strip()
+    comp, _, var = target.partition(".")
+    if comp == "simulation":
+        return "s" if var in ("stop_time", "step_size", "start_time") else None
+    comps = getattr(scenario, "components", None) or {}
+    v = comps[comp].info.variables.get(var) if comp in comps else None
+    return v.unit if v is not None and v.unit and not getattr(v, "choices", None) else None
+
+
+def shown_as(scenario, key: str, scale=None):
+    """(factor, unit) a column is drawn in: its SI unit, pressures in psi as the experiment's plots
+    show them (``analysis/experiment.py``); with a ``[sweep.plot] x_scale``/``z_scale`` that scale
+    and the unit ``"<unit> x <scale>"``."""
+    unit = unit_of(scenario, key)
+    if scale is not None and float(scale) != 1.0:
+        return float(scale), f"{unit or '1'} x {float(scale):.{DIGITS}g}"
+    if unit == "Pa":
+        from fmus.common.vartable import PSI
+
+        return 1.0 / PSI, "psi"
+    return 1.0, unit
+
+
+def axis_label(scenario, key: str, scale=None) -> str:
+    """``"controller.p_ref_central_2 [psi]"``: the key and the unit it is drawn in (no unit: the key)."""
+    unit = shown_as(scenario, key, scale)[1]
+    return f"{key} [{unit}]" if unit else key
+
+
+def value_text(scenario, key: str, cell) -> str:
+    """A sweep.csv cell (an SI number, or a name) as a legend shows it: ``"3 psi"``, ``"0.18 kg"``."""
+    try:
+        v = float(cell)
+    except (TypeError, ValueError):
+        return str(cell)
+    factor, unit = shown_as(scenario, key)
+    return f"{v * factor:.{DIGITS}g}" + (f" {unit}" if unit else "")
 
 
 def plot(rows, scenario, out_dir: Path):
@@ -107,9 +157,11 @@ def sweep_figure(rows, scenario):
     fmt = {"stop_time": scenario.stop_time - scenario.start_time}
     labels = {k: str(v).format(**fmt) for k, v in spec.get("labels", {}).items()}
     fig, ax = plt.subplots(figsize=(7, 5.2))
-    z = _num(rows, spec["z"]) * float(spec.get("z_scale", 1.0))
+    zf = shown_as(scenario, spec["z"], spec.get("z_scale"))[0]
+    z = _num(rows, spec["z"]) * zf
     if spec.get("kind") == "heatmap":
-        x, y = _num(rows, spec["x"]), _num(rows, spec["y"])
+        x = _num(rows, spec["x"]) * shown_as(scenario, spec["x"])[0]
+        y = _num(rows, spec["y"]) * shown_as(scenario, spec["y"])[0]
         xs, ys = np.unique(x), np.unique(y)
         cells = {(float(a), float(b)) for a, b in zip(x, y)}
         if len(cells) == len(xs) * len(ys):  # a full grid: one cell per point
@@ -131,14 +183,14 @@ def sweep_figure(rows, scenario):
                 ax.annotate(f"{zi:.3g}", (xi, yi), xytext=(0, 7), textcoords="offset points", ha="center",
                             fontsize=7)
         ax.tick_params(labelsize=8)
-        fig.colorbar(im, ax=ax, label=labels.get("z", spec["z"]))
+        fig.colorbar(im, ax=ax, label=labels.get("z", axis_label(scenario, spec["z"], spec.get("z_scale"))))
         if len(cells) == len(xs) * len(ys):
             for xi, yi, zi in zip(x, y, z):
                 ax.text(xi, yi, f"{zi:.2g}", ha="center", va="center", fontsize=6, color="w")
-        ax.set_xlabel(labels.get("x", spec["x"]))
-        ax.set_ylabel(labels.get("y", spec["y"]))
+        ax.set_xlabel(labels.get("x", axis_label(scenario, spec["x"])))
+        ax.set_ylabel(labels.get("y", axis_label(scenario, spec["y"])))
     else:
-        x = _num(rows, spec["x"]) * float(spec.get("x_scale", 1.0))
+        x = _num(rows, spec["x"]) * shown_as(scenario, spec["x"], spec.get("x_scale"))[0]
         gkey = spec.get("group")
         groups = {}
         for r, xi, zi in zip(rows, x, z):
@@ -147,14 +199,17 @@ def sweep_figure(rows, scenario):
         for g, pts in groups.items():
             pts.sort()
             ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=3,
-                    label=_group_label(glabels, g) or (f"{gkey} = {g}" if gkey else None))
+                    label=_group_label(glabels, g) or (f"{gkey} = {value_text(scenario, gkey, g)}" if gkey else None))
         ax.axhline(0.0, color="k", lw=0.6)
-        ax.set_xlabel(labels.get("x", spec["x"]))
-        ax.set_ylabel(labels.get("z", spec["z"]))
+        ax.set_xlabel(labels.get("x", axis_label(scenario, spec["x"], spec.get("x_scale"))))
+        ax.set_ylabel(labels.get("z", axis_label(scenario, spec["z"], spec.get("z_scale"))))
         if gkey:
             ax.legend()
         ax.grid(alpha=0.3)
-    ax.set_title("\n".join(textwrap.wrap(title_of(spec, rows, scenario), 64)), fontsize=10)  # wrapped, not clipped
+    from . import with_changes
+
+    title = "\n".join(textwrap.wrap(title_of(spec, rows, scenario), 64))  # wrapped, not clipped
+    ax.set_title(with_changes(title, scenario), fontsize=10)  # and the sweep's --set changes
     fig.tight_layout()
     return fig
 
