@@ -77,13 +77,14 @@ stop_time = 0.5
 [sweep]
 kind = "list"
 [sweep.parameters]
-"worm_dynamics.m1" = [0.2, -1.0, 0.3]
+"worm_dynamics.k" = [200.0, 1e300, 300.0]
 [sweep.outputs]
 final = ["worm_dynamics.x1"]
 ''')
+    # k = 1e300 N/m passes the loader's checks (k >= 0) but its first step overflows: that point fails
     rows = table(run_sweep(sc, tmp_path / "out", workers=2, fmu_dir=fmu_dir))
     assert [rows[i]["status"] for i in range(3)] == ["ok", "failed", "ok"]
-    assert "worm_dynamics.m1 = -1.0 is outside its bounds" in rows[1]["error"]
+    assert "worm_dynamics: fmi2DoStep returned error" in rows[1]["error"], rows[1]["error"]
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert s["failed"] == 1
 
