@@ -46,9 +46,9 @@ def _pool_options(p) -> None:
                    help="run the points on a Dask cluster (tcp://host:8786), or 'local[:N]' for a LocalCluster")
 
 
-def _model_options(p, fmu_dir: dict) -> None:
+def _model_options(p, fmu_dir: dict, set_help=None) -> None:
     """--set, --fmu-dir and --in-process, as sweep, optimize and fit take them."""
-    p.add_argument("--set", action="append", metavar="COMPONENT.NAME=VALUE")
+    p.add_argument("--set", action="append", metavar="COMPONENT.NAME=VALUE", help=set_help)
     p.add_argument("--fmu-dir", **fmu_dir)
     p.add_argument("--in-process", action="store_true",
                    help="call pythonfmu FMUs' Python classes directly (bit-identical, faster; other FMUs use "
@@ -189,6 +189,11 @@ def _analysis_lines(analysis, prefix=""):
             yield f"{prefix}{k} = {v:.6g}" if isinstance(v, float) else f"{prefix}{k} = {v}"
 
 
+def _count(n: int, word: str) -> str:
+    """``"1 point"``, ``"2 points"``."""
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
 def cmd_sweep(args):
     from .sweep import engine_of, run_sweep
 
@@ -211,7 +216,8 @@ def cmd_sweep(args):
             body = _params(load_scenario(args.scenario, overrides, args.fmu_dir), "worm_dynamics")
             what = batch_kernels.what_runs(coulomb=int(body["friction_model"]) == COULOMB)
         print(f"sweep: batch engine{', as --batch asks' if batch else ''} (points stepped together: {what}, "
-              f"bit-identical to the FMUs; --no-batch runs the FMUs)", file=sys.stderr)
+              f"bit-identical to the FMUs; --no-batch runs the FMUs"
+              f"{'; --in-process does not apply to the batch engine' if args.in_process else ''})", file=sys.stderr)
     elif batch is False:
         print(f"sweep: FMUs (--no-batch{'; --in-process: their Python classes' if args.in_process else ''})",
               file=sys.stderr)
@@ -238,12 +244,12 @@ def cmd_sweep(args):
         print(f"{s['scenario']}: {s['status']}; the finished points are in {table}; rerunning into the same "
               f"--out computes only the rest", file=sys.stderr)
         return 130 if "SIGINT" in s["status"] else 143
-    print(f"{s['scenario']}: {s['computed']} points computed, {s['reused']} reused, {s['failed']} failed, "
+    print(f"{s['scenario']}: {_count(s['computed'], 'point')} computed, {s['reused']} reused, {s['failed']} failed, "
           f"{s['wall_time_s']:.1f} s on the {'batch engine' if s.get('engine') == 'batch' else 'FMUs'}; table {table}")
     if s.get("plot_error"):
         print(f"  plot: {s['plot_error']}")
     if s["failed"]:
-        print(f"  {s['failed']} point(s) failed: see the error column of {table}; rerunning into the same "
+        print(f"  {_count(s['failed'], 'point')} failed: see the error column of {table}; rerunning into the same "
               f"--out retries only those", file=sys.stderr)
         return 1
     return 0
@@ -459,10 +465,15 @@ def make_parser():
                               "sweep.csv: the swept parameters as the SI numbers the FMUs got, each header with its "
                               "unit (controller.phi [rad])")
     s.add_argument("scenario")
-    s.add_argument("--out", required=True)
+    s.add_argument("--out", required=True,
+                   help="folder for sweep.csv, sweep.json, summary.json and the plot; a folder of the same sweep "
+                        "is resumed, one of another sweep refused (see --restart)")
     _pool_options(s)
-    _model_options(s, fmu_dir)
-    s.add_argument("--progress", action="store_true", default=None)
+    _model_options(s, fmu_dir, set_help="override a parameter (or simulation.KEY) at every point (units allowed: "
+                                        "--set controller.p_ref_rear_2='1.3 psi'); not one the sweep varies; "
+                                        "the plot's title names the changes")
+    s.add_argument("--progress", action="store_true", default=None,
+                   help="always show the progress bar (default: on a terminal, after 2 s)")
     eng = s.add_mutually_exclusive_group()
     eng.add_argument("--batch", action="store_true",
                      help="require the batch engine (all points stepped together in numpy arrays and C forms of "

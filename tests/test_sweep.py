@@ -341,6 +341,8 @@ def test_the_execution_mode_is_not_part_of_a_sweeps_identity_and_a_refusal_says_
     (["--batch"], "sweep: batch engine, as --batch asks (points stepped together: numpy arrays, bit-identical"),
     (["--no-batch"], "sweep: FMUs (--no-batch)"),
     (["--no-batch", "--in-process"], "sweep: FMUs (--no-batch; --in-process: their Python classes)"),
+    (["--in-process"], "sweep: batch engine (points stepped together: numpy arrays, bit-identical to the FMUs; "
+                       "--no-batch runs the FMUs; --in-process does not apply to the batch engine)"),
 ])
 def test_stderr_says_which_engine_runs_whatever_the_flags(fmu_dir, tmp_path, capsys, flags, line):
     from orchestrator.cli import main
@@ -418,3 +420,18 @@ def test_a_refused_batch_sweep_writes_nothing_and_a_table_without_a_finished_row
     (out / "sweep.json").write_text(json.dumps({"fingerprint": "another sweep's"}))
     assert main(args) == 2
     assert "different sweep" in capsys.readouterr().err
+
+
+def test_one_point_is_counted_in_the_singular_and_sweep_help_explains_its_options(fmu_dir, tmp_path, capsys):
+    from orchestrator.cli import main, make_parser
+
+    sc = tmp_path / "one.toml"
+    sc.write_text(f'extends = "{SCENARIOS / "fig4a.toml"}"\n[simulation]\nstop_time = 0.1\n[sweep]\n'
+                  f'[sweep.parameters]\n"controller.phi" = [1.0]\n')
+    assert main(["sweep", str(sc), "--out", str(tmp_path / "out"), "--workers", "1", "--fmu-dir", str(fmu_dir)]) == 0
+    out = capsys.readouterr().out
+    assert ": 1 point computed, 0 reused, 0 failed" in out, out
+    sweep = next(a for a in make_parser()._subparsers._group_actions[0].choices.items() if a[0] == "sweep")[1]
+    helps = {o: a.help for a in sweep._actions for o in a.option_strings}
+    for option in ("--out", "--set", "--progress", "--in-process", "--workers", "--batch"):
+        assert helps[option], option
