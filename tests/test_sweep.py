@@ -77,13 +77,14 @@ stop_time = 0.5
 [sweep]
 kind = "list"
 [sweep.parameters]
-"worm_dynamics.m1" = [0.2, -1.0, 0.3]
+"worm_dynamics.k" = [200.0, 1e300, 300.0]
 [sweep.outputs]
 final = ["worm_dynamics.x1"]
 ''')
+    # k = 1e300 N/m passes the loader's checks (k >= 0) but its first step overflows: that point fails
     rows = table(run_sweep(sc, tmp_path / "out", workers=2, fmu_dir=fmu_dir))
     assert [rows[i]["status"] for i in range(3)] == ["ok", "failed", "ok"]
-    assert "worm_dynamics.m1 = -1.0 is outside its bounds" in rows[1]["error"]
+    assert "worm_dynamics: fmi2DoStep returned error" in rows[1]["error"], rows[1]["error"]
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert s["failed"] == 1
 
@@ -340,6 +341,8 @@ def test_the_execution_mode_is_not_part_of_a_sweeps_identity_and_a_refusal_says_
     (["--batch"], "sweep: batch engine, as --batch asks (points stepped together: numpy arrays, bit-identical"),
     (["--no-batch"], "sweep: FMUs (--no-batch)"),
     (["--no-batch", "--in-process"], "sweep: FMUs (--no-batch; --in-process: their Python classes)"),
+    (["--in-process"], "sweep: batch engine (points stepped together: numpy arrays, bit-identical to the FMUs; "
+                       "--no-batch runs the FMUs; --in-process does not apply to the batch engine)"),
 ])
 def test_stderr_says_which_engine_runs_whatever_the_flags(fmu_dir, tmp_path, capsys, flags, line):
     from orchestrator.cli import main
@@ -350,3 +353,85 @@ def test_stderr_says_which_engine_runs_whatever_the_flags(fmu_dir, tmp_path, cap
     err = capsys.readouterr().err
     assert line in err, err
     assert err.count("sweep: batch engine") + err.count("sweep: FMUs") == 1, err
+
+
+@pytest.mark.parametrize("line, shown, why", [
+    ('"controller.p_ref_central_2" = ["2.5 psi", "2.5 psii"]', "'2.5 psii'", "unknown unit 'psii'"),
+    ('"controller.p_ref_central_2" = ["2.5 psi", "2 kg"]', "'2 kg'", "is in kg, but the variable is in Pa"),
+    ('"worm_dynamics.m1" = [0.1, -0.1]', "-0.1", "is outside its bounds"),
+    ('"worm_dynamics.m1,worm_dynamics.m2" = [0.1, -0.1]', "-0.1", "is outside its bounds"),
+    ('"worm_dynamics.friction_model" = ["coulomb", "coulmb"]', "'coulmb'", "is not one of"),
+    ('"simulation.stop_time" = [1.0, "1 kg"]', "'1 kg'", "is not a time"),
+    ('"simulation.stop_time" = [1.0, 1.0005]', "1.0005", "is not a whole number of step_size"),
+])
+def test_a_bad_value_in_a_sweep_list_is_one_line_naming_its_file_and_line_before_any_point_runs(
+        fmu_dir, tmp_path, capsys, line, shown, why):
+    """Each point's values get the loader's checks (units, dimension, bounds, choices, the run's
+    steps) when the sweep starts, also for a [sweep] inherited through `extends`: one line naming the
+    file, the line of the key and the value, exit 2, no --out written; not a failure per point that
+    blames a --set the user never gave."""
+    from orchestrator import ScenarioError
+    from orchestrator.cli import main
+
+    base = (tmp_path / "base.toml").resolve()
+    base.write_text(f'extends = "{SCENARIOS / "paper_experiment.toml"}"\n[simulation]\nstop_time = 2\n'
+                    f'[sweep]\nkind = "grid"\n[sweep.parameters]\n"controller.protrusion_time" = [1.0, 1.6]\n'
+                    f'{line}\n[sweep.outputs]\nfinal = ["worm_dynamics.x1"]\n')
+    child = tmp_path / "child.toml"
+    child.write_text('extends = "base.toml"\n[simulation]\nname = "child"\n')
+    key = line.split(" = ")[0]
+    head = f"{base}:8: [sweep.parameters] {key}: {shown}: "
+    for out in ("a", "b"):
+        with pytest.raises(ScenarioError) as e:
+            run_sweep(child, tmp_path / out, workers=1, fmu_dir=fmu_dir, batch=out == "a")
+        assert str(e.value).startswith(head) and why in str(e.value) and "--set" not in str(e.value), str(e.value)
+    assert main(["sweep", str(child), "--out", str(tmp_path / "cli"), "--fmu-dir", str(fmu_dir)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and head in err[0] and why in err[0] and "--set" not in err[0], err
+    assert not any((tmp_path / out).exists() for out in ("a", "b", "cli"))
+
+
+def test_a_refused_batch_sweep_writes_nothing_and_a_table_without_a_finished_row_is_overwritten(
+        fmu_dir, tmp_path, capsys):
+    """`sweep S --out J --batch --set simulation.algorithm=jacobi` is refused (exit 2) before J is made,
+    so the next correct `sweep S --out J` runs; and a folder whose sweep.csv holds no finished row (a
+    header only, as an older refusal left it, or failed rows) is not "a different sweep" to refuse: it
+    is overwritten, saying so on stderr."""
+    from orchestrator.cli import main
+
+    sc = small(tmp_path, stop=0.1, num=1)
+    out = tmp_path / "j"
+    args = ["sweep", str(sc), "--out", str(out), "--workers", "1", "--fmu-dir", str(fmu_dir)]
+    assert main(args + ["--batch", "--set", "simulation.algorithm=jacobi"]) == 2
+    err = capsys.readouterr().err
+    assert "--batch: " in err and not out.exists(), err
+    assert main(args) == 0
+    assert "overwritten" not in capsys.readouterr().err
+    assert len(table(out / "sweep.csv")) == 2
+    for rows in ("", "0,0.1,0.0,,failed,RuntimeError: x,0.0\n"):   # no finished row, of another sweep
+        header = (out / "sweep.csv").read_text().splitlines()[0]
+        (out / "sweep.csv").write_text(header + "\n" + rows)
+        (out / "sweep.json").write_text(json.dumps({"fingerprint": "another sweep's"}))
+        assert main(args) == 0
+        err = capsys.readouterr().err
+        assert f"{out / 'sweep.csv'} holds no finished point of another sweep; overwritten" in err, err
+        assert [r["status"] for r in table(out / "sweep.csv").values()] == ["ok", "ok"]
+    # a finished row of another sweep is still refused
+    (out / "sweep.json").write_text(json.dumps({"fingerprint": "another sweep's"}))
+    assert main(args) == 2
+    assert "different sweep" in capsys.readouterr().err
+
+
+def test_one_point_is_counted_in_the_singular_and_sweep_help_explains_its_options(fmu_dir, tmp_path, capsys):
+    from orchestrator.cli import main, make_parser
+
+    sc = tmp_path / "one.toml"
+    sc.write_text(f'extends = "{SCENARIOS / "fig4a.toml"}"\n[simulation]\nstop_time = 0.1\n[sweep]\n'
+                  f'[sweep.parameters]\n"controller.phi" = [1.0]\n')
+    assert main(["sweep", str(sc), "--out", str(tmp_path / "out"), "--workers", "1", "--fmu-dir", str(fmu_dir)]) == 0
+    out = capsys.readouterr().out
+    assert ": 1 point computed, 0 reused, 0 failed" in out, out
+    sweep = next(a for a in make_parser()._subparsers._group_actions[0].choices.items() if a[0] == "sweep")[1]
+    helps = {o: a.help for a in sweep._actions for o in a.option_strings}
+    for option in ("--out", "--set", "--progress", "--in-process", "--workers", "--batch"):
+        assert helps[option], option
