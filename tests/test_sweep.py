@@ -34,10 +34,18 @@ def small(tmp_path, stop=2.0, num=4, extra=""):
 
 
 def test_dask_local_cluster_gives_the_same_table_as_the_process_pool(fmu_dir, tmp_path):
+    """``worm-cosim sweep --scheduler local:2`` (in its own process: a Dask client leaves threads behind
+    in the process that ran it, and later tests in this one, e.g. the plot worker's, need it to have
+    none) gives the process pool's table."""
     import dask.distributed  # noqa: F401  (in the test extra: a missing Dask is a failure)
     sc = small(tmp_path)
     a = table(run_sweep(sc, tmp_path / "pool", workers=2, fmu_dir=fmu_dir))
-    b = table(run_sweep(sc, tmp_path / "dask", scheduler="local:2", fmu_dir=fmu_dir))
+    cmd = [sys.executable, "-m", "orchestrator.cli", "sweep", str(sc), "--out", str(tmp_path / "dask"),
+           "--scheduler", "local:2", "--fmu-dir", str(fmu_dir)]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "dask" / "summary.json").read_text())["engine"] == "fmu"  # the FMUs, on Dask
+    b = table(tmp_path / "dask" / "sweep.csv")
     assert len(a) == len(b) == 8
     for i in a:
         assert a[i]["worm_dynamics.x1"] == b[i]["worm_dynamics.x1"] and a[i]["status"] == "ok"
