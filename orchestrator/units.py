@@ -41,7 +41,11 @@ def to_si(value, expected_unit: str | None = None):
     if not unit:
         return number, None
     if unit not in TO_SI:
-        raise ValueError(f"unknown unit {unit!r} in {value!r}; known units: {', '.join(TO_SI)}")
+        import difflib
+
+        close = difflib.get_close_matches(unit, list(TO_SI), n=3, cutoff=0.6)
+        hint = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+        raise ValueError(f"unknown unit {unit!r} in {value!r}{hint}; known units: {', '.join(TO_SI)}")
     factor, si = TO_SI[unit]
     if expected_unit is not None and si != expected_unit:
         raise ValueError(f"{value!r} is in {si}, but the variable is in {expected_unit}")

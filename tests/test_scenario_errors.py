@@ -64,7 +64,9 @@ def test_units_at_the_edge_are_converted_once_and_checked(tmp_path, fmu_dir):
     msg = err(tmp_path, fmu_dir, BASE.replace("m1 = 0.2", 'm1 = "3 psi"'))
     assert "m1 = '3 psi' is in Pa, but the variable is in kg" in msg
     msg = err(tmp_path, fmu_dir, BASE.replace("m1 = 0.2", 'm1 = "3 stone"'))
-    assert "unknown unit 'stone'" in msg
+    assert "unknown unit 'stone'" in msg and "did you mean" not in msg
+    msg = err(tmp_path, fmu_dir, BASE.replace("m1 = 0.2", 'm1 = "200 gg"'))  # a typo: the nearest units named
+    assert "unknown unit 'gg' in '200 gg' (did you mean 'g'" in msg
 
 
 def test_unknown_mode_name(tmp_path, fmu_dir):
