@@ -116,22 +116,26 @@ def _compile(fn, ints, probes=None):
     from fmus.common import c_form
 
     try:
-        kernel = c_form.compile(fn, ints=ints) if probes is None else c_form.compile(fn, ints=ints, probes=probes)
+        kernel = c_form.compile(fn, ints=ints, probes=probes)
     except c_form.TranslationError as exc:
         return None, f"no C form of {fn.__name__}: {exc}"
     return kernel, "" if kernel is not None else c_form.reason() or f"the C form of {fn.__name__} could not be made"
 
 
-def _single(cache: str, module: str, name: str):
+def _single(cache: str, module: str, name: str, check=None):
     """The C form of ``module.name``, made once (cached in the module global ``cache`` with its
-    reason), or None."""
+    reason), or None; ``check(kernel)``, if given, must then say '' (else its text is the reason)."""
     if off():
         return None
     made = globals()[cache]
     if made is None:
         import importlib
 
-        made = globals()[cache] = _compile(getattr(importlib.import_module(module), name), ())
+        kernel, why = _compile(getattr(importlib.import_module(module), name), ())
+        if kernel is not None and check is not None:
+            why = check(kernel)
+            kernel = None if why else kernel
+        made = globals()[cache] = (kernel, why)
     return made[0]
 
 
@@ -168,18 +172,7 @@ def body_events():
     """The C form of ``orchestrator.pair_events.pair_events`` (the two-mass body's coulomb step with its
     stick-slip events) once it gave ``WormDynamics._step_coulomb``'s bits on every event step of a
     stick-slip run (``_check_events``), or None (see ``body_events_reason()``; the same switch)."""
-    global _events
-    if off():
-        return None
-    if _events is None:
-        from orchestrator import pair_events
-
-        kernel, why = _compile(pair_events.pair_events, ())
-        if kernel is not None:
-            why = _check_events(kernel)
-            kernel = None if why else kernel
-        _events = (kernel, why)
-    return _events[0]
+    return _single("_events", "orchestrator.pair_events", "pair_events", check=_check_events)
 
 
 def body_events_reason() -> str:

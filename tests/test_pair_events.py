@@ -170,6 +170,9 @@ def test_a_kernel_that_differs_by_one_ulp_is_refused_and_the_batch_says_so(monke
     why = batch_kernels._check_events(off_by_one_ulp)
     assert "v1" in why and "event step 5" in why and "_step_coulomb" in why
     assert batch_kernels._check_events(kernel) == ""
+    monkeypatch.setattr(batch_kernels, "_events", None)  # made anew: the check's verdict keeps it out
+    monkeypatch.setattr(batch_kernels, "_check_events", lambda k: why)
+    assert batch_kernels.body_events() is None and batch_kernels.body_events_reason() == why
     monkeypatch.setattr(batch_kernels, "_events", (None, why))
     assert batch_kernels.body_events() is None
     assert batch_kernels.body_path() == f"C form, its event steps point by point: {why}"
