@@ -154,7 +154,8 @@ def _finals(scenario) -> List[str]:
 
 
 def check_sweep(scenario, keys, finals, overrides) -> None:
-    """Everything a sweep names exists, before any point runs."""
+    """Everything a sweep names exists, before any point runs (``finals`` as :func:`_finals` gives
+    them, which checked ``[sweep.outputs]``'s form)."""
     for f in finals:
         _check_target(scenario, f, "[sweep.outputs] final", causalities=("output", "input"),
                       at=("sweep.outputs", "final"))
@@ -165,10 +166,6 @@ def check_sweep(scenario, keys, finals, overrides) -> None:
                             f"point, so the override would be ignored", scenario.path)
     from .scenario import _close
 
-    outputs = scenario.sweep.get("outputs", {})
-    if not isinstance(outputs, dict) or set(outputs) - {"final"}:
-        raise ScenarioError("[sweep.outputs] takes final = [\"component.variable\", ...] only",
-                            *_at(scenario, "sweep.outputs"))
     plot = scenario.sweep.get("plot", {})
     if not isinstance(plot, dict):
         raise ScenarioError("[sweep.plot] must be a table", *_at(scenario, "sweep", "plot"))
@@ -463,20 +460,13 @@ def column_name(header: str) -> str:
     return _UNIT_SUFFIX.sub("", header)
 
 
-def _unit_of(scenario, target: str) -> Optional[str]:
-    comp, var = target.split(".", 1)
-    if comp == "simulation":
-        return "s" if var in ("stop_time", "step_size", "start_time") else None
-    spec = scenario.components.get(comp)
-    v = spec.info.variables.get(var) if spec is not None else None
-    return v.unit if v is not None and v.unit and not v.choices else None
-
-
 def column_header(scenario, key: str) -> str:
     """``key`` and the unit the FMU declares for it: ``"controller.phi [rad]"``; a linked key's
     parameters' units (one if they agree); no unit for names (enumerations, the algorithm), for
     Booleans and for variables that declare none."""
-    units = list(dict.fromkeys(u for u in (_unit_of(scenario, t.strip()) for t in key.split(",")) if u))
+    from .analysis.sweeps import unit_of
+
+    units = list(dict.fromkeys(u for u in (unit_of(scenario, t.strip()) for t in key.split(",")) if u))
     return f"{key} [{', '.join(units)}]" if units else key
 
 
@@ -508,9 +498,7 @@ def _done(table: Path) -> Dict[int, dict]:
     """The table's finished rows by point, each keyed by column name (units dropped from the headers)."""
     if not table.exists():
         return {}
-    with open(table, newline="") as fh:
-        rows = ({column_name(k): v for k, v in r.items() if k is not None} for r in csv.DictReader(fh))
-        return {int(r["point"]): r for r in rows if r.get("status") == "ok"}
+    return {int(r["point"]): r for r in read_table(table) if r.get("status") == "ok"}
 
 
 def run_sweep(source, out_dir, workers: Optional[int] = None, overrides=None, fmu_dir=None, progress=None,
@@ -734,9 +722,8 @@ class _stop_on_signals:
 
 def read_table(table: Path):
     """sweep.csv's rows, each keyed by column name (the headers' units dropped: ``"controller.phi"``)."""
-    with open(table, newline="") as fh:
-        rows = [{column_name(k): v for k, v in r.items()} for r in csv.DictReader(fh)]
-    return rows
+    with open(table, newline="") as fh:  # (a row longer than the header: its extra cells, key None, dropped)
+        return [{column_name(k): v for k, v in r.items() if k is not None} for r in csv.DictReader(fh)]
 
 
 def sweep_analysis(table: Path, scenario) -> dict:

@@ -163,8 +163,8 @@ def sweep_figure(rows, scenario):
         x = _num(rows, spec["x"]) * shown_as(scenario, spec["x"])[0]
         y = _num(rows, spec["y"]) * shown_as(scenario, spec["y"])[0]
         xs, ys = np.unique(x), np.unique(y)
-        cells = {(float(a), float(b)) for a, b in zip(x, y)}
-        if len(cells) == len(xs) * len(ys):  # a full grid: one cell per point
+        full = len({(float(a), float(b)) for a, b in zip(x, y)}) == len(xs) * len(ys)
+        if full:  # a full grid: one cell per point
             grid = np.full((len(ys), len(xs)), np.nan)
             for xi, yi, zi in zip(x, y, z):
                 grid[np.searchsorted(ys, yi), np.searchsorted(xs, xi)] = zi
@@ -184,7 +184,7 @@ def sweep_figure(rows, scenario):
                             fontsize=7)
         ax.tick_params(labelsize=8)
         fig.colorbar(im, ax=ax, label=labels.get("z", axis_label(scenario, spec["z"], spec.get("z_scale"))))
-        if len(cells) == len(xs) * len(ys):
+        if full:
             for xi, yi, zi in zip(x, y, z):
                 ax.text(xi, yi, f"{zi:.2g}", ha="center", va="center", fontsize=6, color="w")
         ax.set_xlabel(labels.get("x", axis_label(scenario, spec["x"])))
