@@ -520,3 +520,12 @@ def test_the_default_build_fmus_is_still_found(cwd_with_build_fmus, capsys):
 
     sc = load_scenario(SCENARIOS / "smoke.toml")
     assert {c.fmu.parent for c in sc.components.values()} == {(cwd_with_build_fmus / "build" / "fmus").resolve()}
+
+
+def test_sweep_outputs_other_than_final_are_refused_at_their_table(env_fmus, tmp_path, capsys):
+    text = BASE + SWEEP.replace('final = ["worm_dynamics.x1"]', 'final = ["worm_dynamics.x1"]\nmean = ["x"]', 1)
+    line = text.splitlines().index("[sweep.outputs]") + 1
+    rc, _, err = _run_cli(["sweep", str(_scenario(tmp_path, text)), "--out", str(tmp_path / "o"), "--workers", "1"],
+                          capsys)
+    assert rc == 2 and f's.toml:{line}: [sweep.outputs] takes final = ["component.variable", ...] only' in err, err
+    assert not (tmp_path / "o").exists()
