@@ -210,18 +210,18 @@ def cmd_sweep(args):
     use_batch, reason = engine_of(args.scenario, overrides, args.fmu_dir, batch, args.scheduler)
     # say which engine runs, and why (the default: why not the batch engine)
     if use_batch:
-        from .sweep import closed_loop
+        from .scenario import load_scenario
 
-        closed = closed_loop(args.scenario, overrides, args.fmu_dir)
+        scenario = load_scenario(args.scenario, overrides, args.fmu_dir)
+        closed = "pneumatics" in scenario.components  # the closed loop of the experiment
         what = "numpy arrays"  # Section III: no C forms of model functions
         if closed:
             from fmus.worm_dynamics.model import COULOMB
 
             from . import batch_kernels
             from .batch import _params
-            from .scenario import load_scenario
 
-            body = _params(load_scenario(args.scenario, overrides, args.fmu_dir), "worm_dynamics")
+            body = _params(scenario, "worm_dynamics")
             what = batch_kernels.what_runs(coulomb=int(body["friction_model"]) == COULOMB)
         print(f"sweep: batch engine{', as --batch asks' if batch else ''} (points stepped together: {what}, "
               f"bit-identical to the FMUs; --no-batch runs the FMUs"

@@ -434,11 +434,6 @@ def batch_reason(scenario, keys: Sequence[str] = (), scheduler: Optional[str] = 
     return reason or ("a Dask --scheduler was given (the batch engine runs here)" if scheduler else "")
 
 
-def closed_loop(source, overrides=None, fmu_dir=None) -> bool:
-    """Does the scenario wire the pneumatic plant into the loop (the closed loop of the experiment)?"""
-    return "pneumatics" in load_scenario(source, overrides, fmu_dir).components
-
-
 def engine_of(source, overrides=None, fmu_dir=None, batch: Optional[bool] = None,
               scheduler: Optional[str] = None) -> Tuple[bool, str]:
     """(batch engine?, reason it is not) for a sweep, as ``run_sweep`` decides it."""
